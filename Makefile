@@ -1,0 +1,50 @@
+# part-perception: the two quick-start commands are `make serve` and `make test`.
+VENV    ?= .venv
+PYTHON  ?= python3
+HOST    ?= 127.0.0.1
+PORT    ?= 8000
+MODEL   ?= models/part-perception.onnx
+# The machine keeps a CPU build of torch on disk; point pip at it when present.
+PIP_FLAGS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,)
+BIN := $(VENV)/bin
+
+.PHONY: serve test lint format openapi model clean
+
+$(BIN)/pip:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+
+$(VENV)/.runtime: pyproject.toml | $(BIN)/pip
+	$(BIN)/pip install --quiet $(PIP_FLAGS) -e .
+	touch $@
+
+$(VENV)/.dev: pyproject.toml | $(BIN)/pip
+	$(BIN)/pip install --quiet $(PIP_FLAGS) -e '.[train,test]'
+	touch $@ $(VENV)/.runtime
+
+## Start the service on the shipped model at http://$(HOST):$(PORT)
+serve: $(VENV)/.runtime
+	$(BIN)/part-serve --host $(HOST) --port $(PORT) --model $(MODEL)
+
+## Lint and run the whole test suite
+test: $(VENV)/.dev
+	$(BIN)/ruff check .
+	$(BIN)/pytest -q
+
+lint: $(VENV)/.dev
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+format: $(VENV)/.dev
+	$(BIN)/ruff format .
+
+## Regenerate the committed OpenAPI document
+openapi: $(VENV)/.runtime
+	$(BIN)/part-serve openapi --out openapi/openapi.json
+
+## The whole recipe: generate data, train, evaluate, export into models/
+model: $(VENV)/.dev
+	PATH=$(abspath $(BIN)):$$PATH bash training/recipe.sh
+
+clean:
+	rm -rf $(VENV) .pytest_cache .ruff_cache

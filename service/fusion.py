@@ -1,0 +1,57 @@
+"""Fusing part predictions into object answers: the part vote for the object class and rotation.
+
+The rule (documented in the README): each classified part i gets a weight
+``w_i = sqrt(pixels_i) * max_f p_i(f)``, the square root of its pixel count times its full-part
+confidence. Slivers (few pixels) and unsure parts therefore barely move the answer, while one
+large part cannot outvote all the others the way a pure pixel count would let it.
+
+- Object class: ``score(c) = sum_i w_i * sum_{f in parts of c} p_i(f)``, normalised to sum to 1.
+- Rotation (binned): bin probabilities summed with the same weights; the winning bin's angle is the
+  circular mean of the centres of it and its two neighbours, weighted by their fused probability.
+- Rotation (regression): weighted circular mean of the parts' angles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from service.labels import CLASSES, FULL_TO_CLASS
+
+
+def part_weights(pixels: np.ndarray, full_probs: np.ndarray) -> np.ndarray:
+    """Vote weights (P,) from pixel counts (P,) and full-part probabilities (P, 28)."""
+    return np.sqrt(np.asarray(pixels, dtype=np.float64)) * full_probs.max(axis=1)
+
+
+def vote_object_class(full_probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Object-class shares (8,) from full-part probabilities (P, 28) and weights (P,)."""
+    per_class = np.zeros((full_probs.shape[0], len(CLASSES)))
+    np.add.at(per_class.T, np.asarray(FULL_TO_CLASS), full_probs.T)
+    scores = weights @ per_class
+    total = scores.sum()
+    return scores / total if total > 0 else np.full(len(CLASSES), 1 / len(CLASSES))
+
+
+def circular_mean_degrees(angles: np.ndarray, weights: np.ndarray) -> float:
+    """Weighted circular mean of angles in degrees, in [0, 360)."""
+    rad = np.deg2rad(angles)
+    mean = np.rad2deg(np.arctan2(weights @ np.sin(rad), weights @ np.cos(rad)))
+    return float(mean % 360.0)
+
+
+def fuse_rotation_bins(bin_probs: np.ndarray, weights: np.ndarray) -> tuple[float, int, float]:
+    """(degrees, winning bin, its fused probability) from bin probabilities (P, B) and weights (P,)."""
+    n_bins = bin_probs.shape[1]
+    fused = weights @ bin_probs
+    fused = fused / fused.sum() if fused.sum() > 0 else np.full(n_bins, 1 / n_bins)
+    best = int(np.argmax(fused))
+    width = 360.0 / n_bins
+    neighbours = np.array([best - 1, best, best + 1]) % n_bins
+    degrees = circular_mean_degrees((neighbours + 0.5) * width, fused[neighbours])
+    return degrees, best, float(fused[best])
+
+
+def angular_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The paper's rotation error e(a, b) = min(|a - b|, 360 - |a - b|), degrees in [0, 180]."""
+    d = np.abs(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)) % 360.0
+    return np.minimum(d, 360.0 - d)

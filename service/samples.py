@@ -1,0 +1,160 @@
+"""Part samples: the one function pair that turns a frame's object into network inputs.
+
+Training (``training``) and serving (``service.pipeline``) both call :func:`crop_object`
+and :func:`part_inputs`, so a model sees at training time exactly what it sees served.
+
+Channels, all on a square ``CROP_SIZE`` x ``CROP_SIZE`` crop around the object:
+
+- ``mask``: 0 background, 1 the rest of the object, 2 the part in question.
+- ``intensity``: grey value in [0, 1] (8-bit / 255); 0 outside the image.
+- ``depth``: camera-frame z minus the object's median z, metres; 0 off the object or without reading.
+- ``normal_x``, ``normal_y``, ``normal_z``: unit surface normal, camera frame; 0 off the object or undefined.
+
+Raw channels are normalised with :func:`normalise` and the statistics stored in the model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+CROP_SIZE = 96
+#: Margin added on each side of the object's bounding box, as a fraction of its longer side.
+CROP_MARGIN = 0.1
+#: All channel names, in the order a model's input lists them.
+CHANNELS: tuple[str, ...] = ("mask", "intensity", "depth", "normal_x", "normal_y", "normal_z")
+#: Input groups as a training run selects them.
+CHANNEL_GROUPS: dict[str, tuple[str, ...]] = {
+    "mask": ("mask",),
+    "intensity": ("intensity",),
+    "depth": ("depth",),
+    "normals": ("normal_x", "normal_y", "normal_z"),
+}
+_DENSE = ("intensity", "depth", "normal_x", "normal_y", "normal_z")
+
+
+@dataclass
+class ObjectCrop:
+    """One object's crop, shared by all its parts.
+
+    ``dense``: (5, S, S) float32 raw channels ``intensity, depth, normal_x, normal_y, normal_z``.
+    ``object_mask``: (S, S) bool, pixels of any of the object's segments.
+    ``part_masks``: (P, S, S) bool, one per segment in ``segment_ids`` order.
+    ``segment_ids``: (P,) int64.
+    ``box``: (u0, v0, side) of the square crop window in image pixels (may extend past the image).
+    """
+
+    dense: np.ndarray
+    object_mask: np.ndarray
+    part_masks: np.ndarray
+    segment_ids: np.ndarray
+    box: tuple[int, int, int]
+
+
+def expand_channels(groups: Sequence[str]) -> tuple[str, ...]:
+    """Input groups (``mask``, ``intensity``, ``depth``, ``normals``) -> channel names in canonical order."""
+    unknown = set(groups) - set(CHANNEL_GROUPS)
+    if unknown:
+        raise ValueError(f"unknown input group(s) {sorted(unknown)}; choose from {list(CHANNEL_GROUPS)}")
+    wanted = {c for g in groups for c in CHANNEL_GROUPS[g]}
+    return tuple(c for c in CHANNELS if c in wanted)
+
+
+def crop_box(object_mask: np.ndarray, margin: float = CROP_MARGIN) -> tuple[int, int, int]:
+    """Square window (u0, v0, side) in pixels around the True pixels of ``object_mask``, with a margin."""
+    rows = np.flatnonzero(object_mask.any(axis=1))
+    cols = np.flatnonzero(object_mask.any(axis=0))
+    if rows.size == 0:
+        raise ValueError("the object has no pixels")
+    v_lo, v_hi, u_lo, u_hi = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    side = max(v_hi - v_lo, u_hi - u_lo)
+    side = max(int(np.ceil(side * (1 + 2 * margin))), 1)
+    u0 = int((u_lo + u_hi - side) // 2)
+    v0 = int((v_lo + v_hi - side) // 2)
+    return u0, v0, side
+
+
+def _window(image: np.ndarray, box: tuple[int, int, int]) -> np.ndarray:
+    """The ``box`` window of ``image`` (H, W[, C]), zero-padded where it leaves the image."""
+    u0, v0, side = box
+    h, w = image.shape[:2]
+    out = np.zeros((side, side) + image.shape[2:], dtype=image.dtype)
+    su, sv = max(u0, 0), max(v0, 0)
+    eu, ev = min(u0 + side, w), min(v0 + side, h)
+    if eu > su and ev > sv:
+        out[sv - v0 : ev - v0, su - u0 : eu - u0] = image[sv:ev, su:eu]
+    return out
+
+
+def _resize(image: np.ndarray, interpolation: int) -> np.ndarray:
+    return cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=interpolation)
+
+
+def crop_object(
+    intensity: np.ndarray,
+    z: np.ndarray,
+    normals: np.ndarray,
+    segments: np.ndarray,
+    segment_ids: Sequence[int],
+) -> ObjectCrop:
+    """Crop one object (the union of ``segment_ids``) out of a frame.
+
+    ``intensity``: (H, W) uint8. ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading.
+    ``normals``: (H, W, 3) float32 unit normals in the camera frame, NaN = undefined (only needed
+    inside the object's box). ``segments``: (H, W) integer segment ids, 0 = no object.
+    """
+    ids = np.asarray(list(segment_ids), dtype=np.int64)
+    if ids.size == 0:
+        raise ValueError("an object needs at least one segment id")
+    object_full = np.isin(segments, ids)
+    box = crop_box(object_full)
+
+    seg_win = _window(segments, box)
+    obj_win = np.isin(seg_win, ids)
+    z_win = _window(np.where(np.isnan(z), 0, z).astype(np.float32), box)
+    valid = obj_win & (z_win > 0)
+    z_ref = float(np.median(z_win[valid])) if valid.any() else 0.0
+    depth_rel = np.where(valid, z_win - z_ref, 0).astype(np.float32)
+    n_win = _window(np.nan_to_num(normals.astype(np.float32), nan=0.0), box)
+    n_win[~obj_win] = 0
+
+    interp_dense = cv2.INTER_AREA if box[2] > CROP_SIZE else cv2.INTER_LINEAR
+    dense = np.empty((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
+    dense[0] = _resize(_window(intensity, box).astype(np.float32) / 255.0, interp_dense)
+    dense[1] = _resize(depth_rel, cv2.INTER_NEAREST)
+    dense[2:5] = _resize(n_win, cv2.INTER_NEAREST).transpose(2, 0, 1)
+
+    # Area-resized part masks keep every part visible, down to a one-pixel segment.
+    part_masks = np.stack([_resize((seg_win == i).astype(np.float32), cv2.INTER_AREA) > 0 for i in ids])
+    object_mask = _resize(obj_win.astype(np.uint8), cv2.INTER_NEAREST).astype(bool) | part_masks.any(axis=0)
+    return ObjectCrop(dense=dense, object_mask=object_mask, part_masks=part_masks, segment_ids=ids, box=box)
+
+
+def part_inputs(crop: ObjectCrop, channels: Sequence[str]) -> np.ndarray:
+    """Raw (unnormalised) inputs for every part of ``crop``: (P, len(channels), S, S) float32."""
+    p = len(crop.segment_ids)
+    out = np.empty((p, len(channels), CROP_SIZE, CROP_SIZE), dtype=np.float32)
+    for k, name in enumerate(channels):
+        if name == "mask":
+            out[:, k] = crop.object_mask[None].astype(np.float32)
+            out[:, k][crop.part_masks] = 2.0
+        else:
+            out[:, k] = crop.dense[_DENSE.index(name)][None]
+    return out
+
+
+def channel_statistics(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-channel mean and scale of raw inputs (N, C, S, S) so that ``(x - mean) / scale`` lies in [-1, 1]."""
+    mean = raw.mean(axis=(0, 2, 3), dtype=np.float64)
+    scale = np.abs(raw - mean[None, :, None, None]).max(axis=(0, 2, 3))
+    return mean.astype(np.float32), np.where(scale > 0, scale, 1.0).astype(np.float32)
+
+
+def normalise(raw: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Zero-centre and scale raw inputs (N, C, S, S) with per-channel training statistics."""
+    mean = np.asarray(mean, dtype=np.float32)[None, :, None, None]
+    scale = np.asarray(scale, dtype=np.float32)[None, :, None, None]
+    return ((raw - mean) / scale).astype(np.float32)

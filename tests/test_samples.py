@@ -1,0 +1,115 @@
+import numpy as np
+import pytest
+
+from service.samples import (
+    CHANNELS,
+    CROP_SIZE,
+    channel_statistics,
+    crop_box,
+    crop_object,
+    expand_channels,
+    normalise,
+    part_inputs,
+)
+
+H, W = 480, 640
+
+
+def _frame(segments):
+    rng = np.random.default_rng(0)
+    intensity = rng.integers(0, 256, (H, W), dtype=np.uint8)
+    z = np.full((H, W), 1.5, np.float32)
+    normals = np.zeros((H, W, 3), np.float32)
+    normals[..., 2] = -1
+    return intensity, z, normals, segments
+
+
+def test_shapes_dtype_and_mask_values():
+    seg = np.zeros((H, W), np.int32)
+    seg[100:200, 200:260] = 4
+    seg[200:300, 200:260] = 7
+    crop = crop_object(*_frame(seg), [4, 7])
+    x = part_inputs(crop, CHANNELS)
+    assert x.shape == (2, len(CHANNELS), CROP_SIZE, CROP_SIZE) and x.dtype == np.float32
+    for k in range(2):
+        assert set(np.unique(x[k, 0])) == {0.0, 1.0, 2.0}
+    # The part marked 2 in sample 0 is the upper half of the object, in sample 1 the lower half.
+    rows0 = np.flatnonzero((x[0, 0] == 2).any(axis=1))
+    rows1 = np.flatnonzero((x[1, 0] == 2).any(axis=1))
+    assert rows0.mean() < rows1.mean()
+    # Depth relative to the object: flat object -> 0; normals copied inside the object only.
+    assert np.allclose(x[:, 2], 0)
+    nz = x[0, 5]
+    assert np.all(nz[x[0, 0] > 0] == -1) and np.all(nz[x[0, 0] == 0] == 0)
+
+
+def test_crop_is_square_and_centred_with_margin():
+    mask = np.zeros((H, W), bool)
+    mask[100:200, 300:340] = True
+    u0, v0, side = crop_box(mask)
+    assert side == 120  # 100 px tall + 10% each side
+    assert v0 == 90 and u0 == 320 - 60
+
+
+def test_part_touching_the_border_is_padded():
+    seg = np.zeros((H, W), np.int32)
+    seg[0:50, 0:40] = 1
+    seg[50:120, 0:40] = 2
+    intensity, z, normals, _ = _frame(seg)
+    crop = crop_object(intensity, z, normals, seg, [1, 2])
+    assert crop.box[0] < 0 and crop.box[1] < 0
+    x = part_inputs(crop, ("mask", "intensity"))
+    assert (x[0, 0] == 2).any() and (x[1, 0] == 2).any()
+    assert x[0, 1, 0, 0] == 0  # padding outside the image is 0
+
+
+def test_one_pixel_part_stays_visible():
+    seg = np.zeros((H, W), np.int32)
+    seg[50:450, 100:500] = 1
+    seg[300, 300] = 2
+    crop = crop_object(*_frame(seg), [1, 2])
+    x = part_inputs(crop, ("mask",))
+    assert (x[1, 0] == 2).sum() >= 1
+    assert (x[0, 0] == 2).sum() > 1000
+
+
+def test_single_part_object():
+    seg = np.zeros((H, W), np.int32)
+    seg[200:260, 300:320] = 9
+    x = part_inputs(crop_object(*_frame(seg), [9]), CHANNELS)
+    assert x.shape[0] == 1
+    assert set(np.unique(x[0, 0])) == {0.0, 2.0}
+
+
+def test_missing_depth_and_nan_normals_become_zero():
+    seg = np.zeros((H, W), np.int32)
+    seg[200:300, 300:400] = 1
+    intensity, z, normals, _ = _frame(seg)
+    z[200:300, 300:350] = np.nan
+    z[200:300, 350:400] = 2.0
+    normals[200:250] = np.nan
+    x = part_inputs(crop_object(intensity, z, normals, seg, [1]), CHANNELS)
+    assert np.isfinite(x).all()
+    assert np.isclose(x[0, 2].max(), 0.0)  # the only valid depth is the median itself
+
+
+def test_empty_object_raises():
+    seg = np.zeros((H, W), np.int32)
+    with pytest.raises(ValueError):
+        crop_object(*_frame(seg), [1])
+
+
+def test_statistics_map_into_unit_range():
+    rng = np.random.default_rng(1)
+    raw = rng.normal(3, 2, size=(20, 2, 8, 8)).astype(np.float32)
+    mean, scale = channel_statistics(raw)
+    y = normalise(raw, mean, scale)
+    assert np.allclose(y.mean(axis=(0, 2, 3)), 0, atol=1e-5)
+    assert np.isclose(np.abs(y).max(), 1.0)
+    assert y.min() >= -1 - 1e-6 and y.max() <= 1 + 1e-6
+
+
+def test_expand_channels():
+    assert expand_channels(["normals", "mask"]) == ("mask", "normal_x", "normal_y", "normal_z")
+    with pytest.raises(ValueError, match="unknown"):
+        expand_channels(["colour"])

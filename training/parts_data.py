@@ -1,0 +1,110 @@
+"""A torch Dataset of part samples over the dataset shards (``DIR/shards/{split}-{k:05d}.npz``).
+
+Every sample is built through :func:`service.samples.part_inputs` from an :class:`ObjectCrop` made of
+the stored arrays, so training sees exactly what serving computes. One sample = one part: its input
+(C, 96, 96) and its targets (full part, reduced part, object class, rotation in degrees and as a bin).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import Dataset
+
+from service.labels import FULL_TO_REDUCED
+from service.samples import CROP_SIZE, ObjectCrop, channel_statistics, normalise, part_inputs
+from training.dataset import load_split
+
+_FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED, dtype=np.int64)
+#: Target names of a sample, as :meth:`PartsDataset.__getitem__` returns them.
+TARGETS = ("full_part", "reduced_part", "object_class", "rotation", "rotation_bin")
+
+
+def data_hash(data_dir: str | Path) -> str:
+    """The dataset's ``data_hash`` from ``DIR/manifest.json`` ("" if there is no manifest)."""
+    manifest = Path(data_dir) / "manifest.json"
+    return str(json.loads(manifest.read_text()).get("data_hash", "")) if manifest.is_file() else ""
+
+
+class PartsDataset(Dataset):
+    """Part samples of one split.
+
+    ``arrays``: the dict :func:`training.dataset.load_split` returns. ``channels``: input channel names.
+    ``mean``/``scale``: normalisation statistics (None = return raw inputs).
+    ``rotation_bins``: bins of the ``rotation_bin`` target (bin ``k`` covers ``[k w, (k + 1) w)`` degrees).
+    """
+
+    def __init__(
+        self,
+        arrays: dict[str, np.ndarray],
+        channels: Sequence[str],
+        mean: np.ndarray | None = None,
+        scale: np.ndarray | None = None,
+        rotation_bins: int = 36,
+    ) -> None:
+        self.channels = tuple(channels)
+        self.dense = arrays["dense"]
+        self.object_mask = arrays["object_mask"]
+        self.part_masks = arrays["part_masks"]
+        self.scene = arrays["part_scene"].astype(np.int64)
+        self.segment_id = arrays["part_segment_id"].astype(np.int64)
+        self.pixels = arrays["part_pixels"].astype(np.int64)
+        if self.scene.size and (self.scene.min() < 0 or self.scene.max() >= len(self.dense)):
+            raise ValueError("part_scene indexes scenes outside the split (are the indices global?)")
+        self.mean = None if mean is None else np.asarray(mean, dtype=np.float32)
+        self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
+        full = arrays["part_label"].astype(np.int64)
+        rotation = arrays["scene_rotation"].astype(np.float32)[self.scene] % 360.0
+        width = 360.0 / rotation_bins
+        self.targets = {
+            "full_part": full,
+            "reduced_part": _FULL_TO_REDUCED[full],
+            "object_class": arrays["scene_class"].astype(np.int64)[self.scene],
+            "rotation": rotation,
+            "rotation_bin": (np.floor(rotation / width).astype(np.int64)) % rotation_bins,
+        }
+
+    @classmethod
+    def from_dir(cls, data_dir: str | Path, split: str, channels: Sequence[str], **kwargs) -> PartsDataset:
+        """Load ``split`` of the dataset at ``data_dir``."""
+        return cls(load_split(Path(data_dir), split), channels, **kwargs)
+
+    def __len__(self) -> int:
+        return len(self.scene)
+
+    def raw(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Raw (unnormalised) inputs (len(indices), C, 96, 96) float32 through ``part_inputs``."""
+        indices = np.asarray(indices, dtype=np.int64)
+        out = np.empty((len(indices), len(self.channels), CROP_SIZE, CROP_SIZE), dtype=np.float32)
+        for k, i in enumerate(indices):
+            s = self.scene[i]
+            crop = ObjectCrop(
+                dense=self.dense[s].astype(np.float32),
+                object_mask=self.object_mask[s],
+                part_masks=self.part_masks[i][None],
+                segment_ids=self.segment_id[i : i + 1],
+                box=(0, 0, CROP_SIZE),
+            )
+            out[k] = part_inputs(crop, self.channels)[0]
+        return out
+
+    def inputs(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
+        """Network inputs: raw inputs normalised with the dataset's statistics (raw if it has none)."""
+        raw = self.raw(indices)
+        return raw if self.mean is None else normalise(raw, self.mean, self.scale)
+
+    def statistics(self, samples: int = 5000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """``channel_statistics`` (mean, scale) over up to ``samples`` random parts."""
+        if len(self) == 0:
+            raise ValueError("cannot compute statistics of an empty split")
+        rng = np.random.default_rng(seed)
+        idx = np.sort(rng.choice(len(self), size=min(samples, len(self)), replace=False))
+        return channel_statistics(self.raw(idx))
+
+    def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        x = torch.from_numpy(self.inputs([i])[0])
+        return x, {name: torch.as_tensor(values[i]) for name, values in self.targets.items()}

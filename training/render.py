@@ -1,0 +1,341 @@
+"""RGB-D scene rendering by CPU ray casting (trimesh + embreex).
+
+A scene is one object instance standing on the ground plane z = 0, seen by a Kinect-like pinhole
+camera (640x480, ``service.camera.Intrinsics``) under one directional light plus ambient light.
+
+Frames: the world frame is z up with the ground at z = 0 (metres); the object's canonical pose
+stands on z = 0 centred on the z axis and is turned by ``yaw`` about z. Rendering happens in the
+object's own (canonical) frame, so one BVH per mesh serves every scene of that instance: the camera
+and the light are turned by ``-yaw`` instead of the mesh. The camera frame is OpenCV (x right,
+y down, z forward). Rotation label: ``(yaw - (azimuth + 90)) mod 360`` degrees (docs/conventions.md).
+
+Speed: the ground plane is intersected analytically, mesh rays are cast only inside the projected
+bounding box of the mesh, shadow rays only where a shadow can fall.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import numpy as np
+import trimesh
+from trimesh.ray.ray_pyembree import RayMeshIntersector
+
+from service.camera import Intrinsics
+from service.labels import FULL_PARTS
+
+IMAGE_WIDTH = 640
+IMAGE_HEIGHT = 480
+#: Clean depth beyond this many metres (ground towards the horizon) is stored as 0 (no reading).
+MAX_CLEAN_DEPTH_M = 60.0
+#: Offset in metres of shadow-ray origins along the surface normal, to step off the surface.
+_SHADOW_EPS = 2e-4
+
+
+class PartMeshLike(Protocol):
+    """What the renderer needs of ``training.shapes.PartMesh``."""
+
+    mesh: trimesh.Trimesh
+    face_parts: np.ndarray
+    class_name: str
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Ranges scenes are sampled from (degrees, metres, pixels, albedo/intensity fractions)."""
+
+    elevation_deg: tuple[float, float] = (10.0, 60.0)
+    distance_m: tuple[float, float] = (0.6, 2.5)
+    #: Projected diameter of the object's bounding sphere, pixels; the camera distance follows from it.
+    object_span_px: tuple[float, float] = (170.0, 380.0)
+    #: Standard deviation of the look-at jitter as a fraction of the bounding-sphere radius.
+    look_at_jitter: float = 0.06
+    light_elevation_deg: tuple[float, float] = (25.0, 85.0)
+    light_strength: tuple[float, float] = (0.55, 1.0)
+    ambient: tuple[float, float] = (0.15, 0.4)
+    part_albedo: tuple[float, float] = (0.35, 0.95)
+    ground_albedo: tuple[float, float] = (0.2, 0.7)
+    background_intensity: tuple[float, float] = (0.05, 0.3)
+    #: Standard deviation of the intensity sensor noise, grey levels (of 255).
+    intensity_noise: tuple[float, float] = (0.5, 3.0)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One scene's parameters. Angles in degrees, lengths in metres, world frame (z up)."""
+
+    seed: int
+    yaw_deg: float
+    azimuth_deg: float
+    elevation_deg: float
+    distance_m: float
+    look_at: tuple[float, float, float]
+    #: Unit vector towards the light, world frame.
+    light_direction: tuple[float, float, float]
+    light_strength: float
+    ambient: float
+    #: Albedo of each full part (index into ``FULL_PARTS``), in [0, 1].
+    part_albedo: tuple[float, ...]
+    ground_albedo: float
+    background_intensity: float
+    intensity_noise: float
+    intrinsics: Intrinsics = field(default_factory=Intrinsics)
+    width: int = IMAGE_WIDTH
+    height: int = IMAGE_HEIGHT
+
+    def camera_position(self) -> np.ndarray:
+        """Camera centre in the world frame, metres."""
+        az, el = math.radians(self.azimuth_deg), math.radians(self.elevation_deg)
+        offset = self.distance_m * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+        return np.asarray(self.look_at, dtype=np.float64) + offset
+
+    def camera_pose(self) -> np.ndarray:
+        """4x4 world-from-camera transform (OpenCV camera axes: x right, y down, z forward)."""
+        position = self.camera_position()
+        forward = np.asarray(self.look_at, dtype=np.float64) - position
+        forward /= np.linalg.norm(forward)
+        right = np.cross(forward, [0.0, 0.0, 1.0])
+        right /= np.linalg.norm(right)
+        down = np.cross(forward, right)
+        pose = np.eye(4)
+        pose[:3, 0], pose[:3, 1], pose[:3, 2], pose[:3, 3] = right, down, forward, position
+        return pose
+
+    @property
+    def rotation_deg(self) -> float:
+        """The rotation label in [0, 360): ``(yaw - (az + 90)) mod 360``, ``az`` = camera azimuth about the object."""
+        position = self.camera_position()
+        az = math.degrees(math.atan2(position[1], position[0]))
+        return float((self.yaw_deg - (az + 90.0)) % 360.0)
+
+
+@dataclass
+class RenderTarget:
+    """A mesh prepared for rendering: its BVH and per-face data, built once per instance."""
+
+    part_mesh: PartMeshLike
+    instance_id: str
+    intersector: RayMeshIntersector
+    #: (F, 3) unit face normals, canonical object frame.
+    face_normals: np.ndarray
+    #: (F, 3) first vertex of each face, canonical object frame, metres.
+    face_origins: np.ndarray
+    #: (8, 3) corners of the axis-aligned bounding box, canonical object frame, metres.
+    box_corners: np.ndarray
+    #: Centre (0, 0, h/2) and radius of the bounding sphere about it, metres.
+    centre: np.ndarray
+    radius: float
+
+    @property
+    def class_name(self) -> str:
+        return self.part_mesh.class_name
+
+
+def prepare(part_mesh: PartMeshLike, instance_id: str = "") -> RenderTarget:
+    """Build the BVH of ``part_mesh`` (metres, z up, standing on z = 0) for repeated rendering."""
+    mesh = part_mesh.mesh
+    face_parts = np.asarray(part_mesh.face_parts)
+    if face_parts.shape != (len(mesh.faces),):
+        raise ValueError(f"face_parts has shape {face_parts.shape}, expected ({len(mesh.faces)},)")
+    if face_parts.min() < 0 or face_parts.max() >= len(FULL_PARTS):
+        raise ValueError("face_parts must index service.labels.FULL_PARTS")
+    bounds = np.asarray(mesh.bounds, dtype=np.float64)
+    corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]])
+    centre = np.array([0.0, 0.0, 0.5 * (bounds[0, 2] + bounds[1, 2])])
+    radius = float(np.linalg.norm(np.asarray(mesh.vertices) - centre, axis=1).max())
+    return RenderTarget(
+        part_mesh=part_mesh,
+        instance_id=instance_id,
+        intersector=RayMeshIntersector(mesh, scale_to_box=False),
+        face_normals=np.asarray(mesh.face_normals, dtype=np.float64),
+        face_origins=np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)[:, 0]],
+        box_corners=corners,
+        centre=centre,
+        radius=radius,
+    )
+
+
+def sample_scene(target: RenderTarget, seed: int, config: SceneConfig = SceneConfig()) -> Scene:
+    """Scene parameters drawn deterministically from ``seed``; the distance makes the object fill
+    ``config.object_span_px`` pixels (bounding-sphere diameter), within ``config.distance_m``."""
+    rng = np.random.default_rng(seed)
+    intr = Intrinsics()
+    span = rng.uniform(*config.object_span_px)
+    distance = float(np.clip(intr.fx * 2.0 * target.radius / span, *config.distance_m))
+    jitter = rng.normal(0.0, config.look_at_jitter * target.radius, size=3)
+    light_az = rng.uniform(0.0, 2.0 * math.pi)
+    light_el = math.radians(rng.uniform(*config.light_elevation_deg))
+    light = (
+        math.cos(light_el) * math.cos(light_az),
+        math.cos(light_el) * math.sin(light_az),
+        math.sin(light_el),
+    )
+    return Scene(
+        seed=int(seed),
+        yaw_deg=float(rng.uniform(0.0, 360.0)),
+        azimuth_deg=float(rng.uniform(-180.0, 180.0)),
+        elevation_deg=float(rng.uniform(*config.elevation_deg)),
+        distance_m=distance,
+        look_at=tuple(float(c) for c in target.centre + jitter),
+        light_direction=light,
+        light_strength=float(rng.uniform(*config.light_strength)),
+        ambient=float(rng.uniform(*config.ambient)),
+        part_albedo=tuple(float(a) for a in rng.uniform(*config.part_albedo, size=len(FULL_PARTS))),
+        ground_albedo=float(rng.uniform(*config.ground_albedo)),
+        background_intensity=float(rng.uniform(*config.background_intensity)),
+        intensity_noise=float(rng.uniform(*config.intensity_noise)),
+        intrinsics=intr,
+    )
+
+
+@dataclass
+class RenderedFrame:
+    """A clean rendered frame.
+
+    ``intensity``: (H, W) uint8 grey. ``depth``: (H, W) uint16 millimetres (camera z), 0 = nothing.
+    ``part_index``: (H, W) int16, full-part index + 1, 0 = ground/background.
+    ``cos_incidence``: (H, W) float32, |cos| of the angle between view ray and surface normal (0 = none).
+    ``camera_pose``: 4x4 world-from-camera. ``rotation_deg``: the rotation label.
+    """
+
+    intensity: np.ndarray
+    depth: np.ndarray
+    part_index: np.ndarray
+    cos_incidence: np.ndarray
+    intrinsics: Intrinsics
+    camera_pose: np.ndarray
+    rotation_deg: float
+    class_name: str
+    instance_id: str
+    scene: Scene
+
+
+def _rot_z(deg: float) -> np.ndarray:
+    c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _pixel_box(points_cam: np.ndarray, intr: Intrinsics, width: int, height: int, margin: int = 2):
+    """Pixel box (u0, v0, u1, v1), exclusive ends, covering camera-frame points; whole image if any is behind."""
+    if np.any(points_cam[:, 2] <= 1e-6):
+        return 0, 0, width, height
+    u = intr.fx * points_cam[:, 0] / points_cam[:, 2] + intr.cx
+    v = intr.fy * points_cam[:, 1] / points_cam[:, 2] + intr.cy
+    u0 = int(np.clip(np.floor(u.min()) - margin, 0, width))
+    u1 = int(np.clip(np.ceil(u.max()) + margin + 1, 0, width))
+    v0 = int(np.clip(np.floor(v.min()) - margin, 0, height))
+    v1 = int(np.clip(np.ceil(v.max()) + margin + 1, 0, height))
+    return u0, v0, u1, v1
+
+
+def _occluded(target: RenderTarget, origins: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """(N,) bool: whether rays from ``origins`` towards ``direction`` (object frame) hit the mesh."""
+    if len(origins) == 0:
+        return np.zeros(0, dtype=bool)
+    dirs = np.broadcast_to(direction, origins.shape)
+    hit = target.intersector._scene.run(origins, dirs, query="OCCLUDED")
+    return np.asarray(hit) != -1
+
+
+def render(target: RenderTarget | PartMeshLike, scene: Scene) -> RenderedFrame:
+    """Ray-cast ``scene`` of ``target`` (a prepared target, or a part mesh prepared on the fly)."""
+    if not isinstance(target, RenderTarget):
+        target = prepare(target)
+    intr, w, h = scene.intrinsics, scene.width, scene.height
+    pose = scene.camera_pose()
+    to_object = _rot_z(-scene.yaw_deg)  # world -> canonical object frame
+    R = to_object @ pose[:3, :3]  # object-from-camera rotation
+    cam = to_object @ pose[:3, 3]  # camera centre, object frame
+    light = to_object @ np.asarray(scene.light_direction)
+
+    # Camera-frame ray directions with z = 1, so a ray parameter t is the camera-frame depth.
+    us = (np.arange(w) - intr.cx) / intr.fx
+    vs = (np.arange(h) - intr.cy) / intr.fy
+    dirs = R[:, 0][None, None] * us[None, :, None] + R[:, 1][None, None] * vs[:, None, None] + R[:, 2]
+
+    # Ground plane z = 0 (analytic).
+    dz = dirs[..., 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_ground = np.where(dz < 0, -cam[2] / dz, np.inf)
+    t_ground[t_ground > MAX_CLEAN_DEPTH_M] = np.inf
+    ground = np.isfinite(t_ground)
+
+    # Mesh rays inside the projected bounding box.
+    corners_cam = (target.box_corners - cam) @ R
+    u0, v0, u1, v1 = _pixel_box(corners_cam, intr, w, h)
+    t_obj = np.full((h, w), np.inf)
+    face = np.full((h, w), -1, dtype=np.int64)
+    if u1 > u0 and v1 > v0:
+        box_dirs = dirs[v0:v1, u0:u1].reshape(-1, 3)
+        origins = np.broadcast_to(cam, box_dirs.shape)
+        prim = np.asarray(target.intersector._scene.run(origins, box_dirs), dtype=np.int64)
+        hit = prim >= 0
+        f = prim[hit]
+        n = target.face_normals[f]
+        t_hit = np.einsum("ij,ij->i", n, target.face_origins[f] - cam) / np.einsum("ij,ij->i", n, box_dirs[hit])
+        t_box = np.full(len(prim), np.inf)
+        t_box[hit] = t_hit
+        f_box = np.full(len(prim), -1, dtype=np.int64)
+        f_box[hit] = f
+        t_obj[v0:v1, u0:u1] = t_box.reshape(v1 - v0, u1 - u0)
+        face[v0:v1, u0:u1] = f_box.reshape(v1 - v0, u1 - u0)
+    obj = (face >= 0) & (t_obj <= t_ground) & (t_obj > 0)
+    ground &= ~obj
+
+    depth_m = np.where(obj, t_obj, np.where(ground, t_ground, 0.0))
+    ray_len = np.linalg.norm(dirs, axis=-1)
+
+    # Shading normals facing the camera: face normals on the object, +z on the ground.
+    normals = np.zeros((h, w, 3))
+    normals[..., 2] = 1.0
+    n_obj = target.face_normals[face[obj]]
+    flip = np.einsum("ij,ij->i", n_obj, dirs[obj]) > 0
+    n_obj[flip] *= -1
+    normals[obj] = n_obj
+    cos_inc = np.abs(np.einsum("hwc,hwc->hw", normals, dirs)) / ray_len
+    cos_inc[~(obj | ground)] = 0.0
+
+    # Direct light with cast shadows.
+    n_dot_l = np.clip(normals @ light, 0.0, None)
+    lit = (obj | ground) & (n_dot_l > 0)
+    shadow_candidates = lit & obj
+    footprint = target.box_corners - np.outer(target.box_corners[:, 2] / light[2], light)
+    su0, sv0, su1, sv1 = _pixel_box(
+        (np.vstack([target.box_corners, footprint]) - cam) @ R, intr, w, h
+    )
+    near_shadow = np.zeros((h, w), dtype=bool)
+    near_shadow[sv0:sv1, su0:su1] = True
+    shadow_candidates |= lit & ground & near_shadow
+    points = cam + dirs[shadow_candidates] * depth_m[shadow_candidates][:, None]
+    points += normals[shadow_candidates] * _SHADOW_EPS
+    in_shadow = np.zeros((h, w), dtype=bool)
+    in_shadow[shadow_candidates] = _occluded(target, points, light)
+    direct = np.where(in_shadow, 0.0, n_dot_l) * scene.light_strength
+
+    albedo = np.full((h, w), scene.ground_albedo)
+    face_parts = np.asarray(target.part_mesh.face_parts, dtype=np.int64)
+    part = face_parts[face[obj]]
+    albedo[obj] = np.asarray(scene.part_albedo)[part]
+    radiance = albedo * (scene.ambient + direct)
+    radiance[~(obj | ground)] = scene.background_intensity
+    rng = np.random.default_rng([scene.seed, 1])
+    grey = radiance * 255.0 + rng.normal(0.0, scene.intensity_noise, size=(h, w))
+    intensity = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+
+    part_index = np.zeros((h, w), dtype=np.int16)
+    part_index[obj] = part + 1
+    depth_mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+    return RenderedFrame(
+        intensity=intensity,
+        depth=depth_mm,
+        part_index=part_index,
+        cos_incidence=cos_inc.astype(np.float32),
+        intrinsics=intr,
+        camera_pose=pose,
+        rotation_deg=scene.rotation_deg,
+        class_name=target.class_name,
+        instance_id=target.instance_id,
+        scene=scene,
+    )
