@@ -9,7 +9,7 @@ Steps, in order (each one can be switched off in :class:`KinectNoise`):
 2. Grazing angles: no reading where the angle between view ray and surface normal exceeds
    ``grazing_angle_deg`` (needs the renderer's ``cos_incidence``).
 3. Lateral jitter: each pixel reads the depth at a position shifted by Gaussian noise
-   (``lateral_sigma_px``), nearest neighbour.
+   (``lateral_sigma_px``), nearest neighbour (whole-pixel offsets ``round(N(0, sigma))``).
 4. Axial noise: Gaussian, sigma_z = 0.0012 + 0.0019 (z - 0.4)^2 metres (Nguyen, Izadi, Lovell 2012).
 5. Disparity quantisation: disparity ``f b / z`` rounded to ``1 / subpixel_steps`` pixel.
 6. Range limits: no reading outside ``[min_range_m, max_range_m]``.
@@ -19,9 +19,10 @@ Depth images are uint16 millimetres (camera-frame z), 0 = no reading.
 
 from __future__ import annotations
 
+import functools
+import math
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 
@@ -66,6 +67,42 @@ def projector_shadow(z: np.ndarray, baseline_m: float, focal_px: float) -> np.nd
     return valid & (column > right_min)
 
 
+#: Size of the pool of standard normal draws that scenes take their noise from.
+_POOL_SIZE = 1 << 22
+
+
+@functools.lru_cache(maxsize=1)
+def _normal_pool() -> np.ndarray:
+    pool = np.random.default_rng(20120101).standard_normal(_POOL_SIZE, dtype=np.float32)
+    pool.flags.writeable = False
+    return pool
+
+
+def standard_normal(rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """float32 standard normal noise of ``shape``: a window at a random offset (drawn from ``rng``)
+    into a fixed pool of draws, much faster than fresh draws and as good for sensor noise."""
+    n = int(np.prod(shape))
+    if n > _POOL_SIZE // 2:
+        return rng.standard_normal(shape, dtype=np.float32)
+    start = int(rng.integers(0, _POOL_SIZE - n))
+    return _normal_pool()[start : start + n].reshape(shape)
+
+
+@functools.lru_cache(maxsize=4)
+def _offset_table(sigma: float) -> np.ndarray:
+    """(65536,) int16: ``round(N(0, sigma))`` by inverse CDF of a 16-bit uniform draw."""
+    ks = np.arange(-8, 9)
+    cdf = np.array([0.5 * (1 + math.erf((k + 0.5) / (sigma * math.sqrt(2)))) for k in ks[:-1]])
+    table = (np.searchsorted(np.rint(cdf * 65536), np.arange(65536), side="right") + ks[0]).astype(np.int16)
+    table.flags.writeable = False
+    return table
+
+
+def _lateral_offsets(rng: np.random.Generator, shape: tuple[int, int], sigma: float) -> np.ndarray:
+    """int16 offsets ``round(N(0, sigma))`` per pixel (|offset| <= 8), from 16-bit uniform draws."""
+    return _offset_table(float(sigma))[rng.integers(0, 65536, size=shape, dtype=np.uint16)]
+
+
 def apply_noise(
     depth_mm: np.ndarray,
     seed: int,
@@ -90,16 +127,17 @@ def apply_noise(
         missing |= cos_incidence < np.cos(np.radians(noise.grazing_angle_deg))
     z[missing] = 0.0
     if noise.lateral_sigma_px > 0:
-        grid_u, grid_v = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
-        map_u = grid_u + rng.normal(0.0, noise.lateral_sigma_px, size=(h, w)).astype(np.float32)
-        map_v = grid_v + rng.normal(0.0, noise.lateral_sigma_px, size=(h, w)).astype(np.float32)
-        z = cv2.remap(z, map_u, map_v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+        # Nearest-neighbour read at a Gaussian-shifted position: whole-pixel offsets round(N(0, sigma)).
+        rows = np.clip(np.arange(h)[:, None] + _lateral_offsets(rng, (h, w), noise.lateral_sigma_px), 0, h - 1)
+        cols = np.clip(np.arange(w)[None, :] + _lateral_offsets(rng, (h, w), noise.lateral_sigma_px), 0, w - 1)
+        z = z[rows, cols]
     valid = z > 0
-    zv = z[valid].astype(np.float64)
+    zv = z[valid]
     if noise.axial_noise:
-        zv = zv + rng.normal(0.0, 1.0, size=zv.shape) * axial_sigma(zv)
+        zv = zv + standard_normal(rng, zv.shape) * axial_sigma(zv).astype(np.float32)
     if noise.quantise:
         zv = quantise_depth(np.maximum(zv, 1e-3), noise.baseline_m, noise.focal_px, noise.subpixel_steps)
+        zv = zv.astype(np.float32)
     in_range = (zv >= noise.min_range_m) & (zv <= noise.max_range_m)
     out = np.zeros((h, w), dtype=np.uint16)
     out[valid] = np.where(in_range, np.clip(np.rint(zv * 1000.0), 1, 65535), 0).astype(np.uint16)

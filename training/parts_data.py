@@ -16,7 +16,7 @@ import torch
 from torch.utils.data import Dataset
 
 from service.labels import FULL_TO_REDUCED
-from service.samples import CROP_SIZE, ObjectCrop, channel_statistics, normalise, part_inputs
+from service.samples import CROP_SIZE, ObjectCrop, channel_statistics, part_inputs
 from training.dataset import load_split
 
 _FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED, dtype=np.int64)
@@ -82,8 +82,8 @@ class PartsDataset(Dataset):
         out = np.empty((len(indices), len(self.channels), CROP_SIZE, CROP_SIZE), dtype=np.float32)
         for k, i in enumerate(indices):
             s = self.scene[i]
-            crop = ObjectCrop(
-                dense=self.dense[s].astype(np.float32),
+            crop = ObjectCrop(  # float16 dense is cast by part_inputs' float32 output, no copy here
+                dense=self.dense[s],
                 object_mask=self.object_mask[s],
                 part_masks=self.part_masks[i][None],
                 segment_ids=self.segment_id[i : i + 1],
@@ -93,9 +93,16 @@ class PartsDataset(Dataset):
         return out
 
     def inputs(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
-        """Network inputs: raw inputs normalised with the dataset's statistics (raw if it has none)."""
+        """Network inputs: raw inputs normalised with the dataset's statistics (raw if it has none).
+
+        Normalises in place, the same float32 ``(raw - mean) / scale`` as :func:`service.samples.normalise`
+        (bit for bit, tested) without its temporaries: it was half the cost of a training batch's fetch.
+        """
         raw = self.raw(indices)
-        return raw if self.mean is None else normalise(raw, self.mean, self.scale)
+        if self.mean is not None:
+            raw -= self.mean[None, :, None, None]
+            raw /= self.scale[None, :, None, None]
+        return raw
 
     def statistics(self, samples: int = 5000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """``channel_statistics`` (mean, scale) over up to ``samples`` random parts."""
@@ -105,6 +112,12 @@ class PartsDataset(Dataset):
         idx = np.sort(rng.choice(len(self), size=min(samples, len(self)), replace=False))
         return channel_statistics(self.raw(idx))
 
-    def __getitem__(self, i: int) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-        x = torch.from_numpy(self.inputs([i])[0])
-        return x, {name: torch.as_tensor(values[i]) for name, values in self.targets.items()}
+    def __getitem__(self, index: int | Sequence[int]) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """One sample ``(x (C, S, S), targets)`` for an int index, or a whole batch ``(x (B, C, S, S),
+        targets (B,))`` for a list of indices (what a ``BatchSampler`` yields: one vectorised fetch)."""
+        if isinstance(index, int | np.integer):
+            x, targets = self[[int(index)]]
+            return x[0], {name: t[0] for name, t in targets.items()}
+        idx = np.asarray(index, dtype=np.int64)
+        x = torch.from_numpy(self.inputs(idx))
+        return x, {name: torch.from_numpy(values[idx]) for name, values in self.targets.items()}

@@ -15,16 +15,20 @@ bounding box of the mesh, shadow rays only where a shadow can fall.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Protocol
 
+import cv2
 import numpy as np
 import trimesh
-from trimesh.ray.ray_pyembree import RayMeshIntersector
+from embreex import rtcore_scene
+from embreex.mesh_construction import TriangleMesh
 
 from service.camera import Intrinsics
 from service.labels import FULL_PARTS
+from training.kinect import standard_normal
 
 IMAGE_WIDTH = 640
 IMAGE_HEIGHT = 480
@@ -117,7 +121,9 @@ class RenderTarget:
 
     part_mesh: PartMeshLike
     instance_id: str
-    intersector: RayMeshIntersector
+    #: Embree BVH of the mesh, its vertices shifted by ``offset`` (float32 precision near the origin).
+    scene: rtcore_scene.EmbreeScene
+    offset: np.ndarray
     #: (F, 3) unit face normals, canonical object frame.
     face_normals: np.ndarray
     #: (F, 3) first vertex of each face, canonical object frame, metres.
@@ -127,6 +133,19 @@ class RenderTarget:
     #: Centre (0, 0, h/2) and radius of the bounding sphere about it, metres.
     centre: np.ndarray
     radius: float
+
+    def first_hits(self, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """(N,) int64 index of the first face each ray from ``origin`` hits, -1 = none (object frame)."""
+        origins = np.broadcast_to((origin - self.offset).astype(np.float32), directions.shape)
+        return np.asarray(self.scene.run(np.ascontiguousarray(origins), directions.astype(np.float32)), np.int64)
+
+    def occluded(self, origins: np.ndarray, direction: np.ndarray) -> np.ndarray:
+        """(N,) bool: whether rays from ``origins`` towards ``direction`` hit the mesh (object frame)."""
+        if len(origins) == 0:
+            return np.zeros(0, dtype=bool)
+        dirs = np.ascontiguousarray(np.broadcast_to(direction.astype(np.float32), origins.shape))
+        hit = self.scene.run((origins - self.offset).astype(np.float32), dirs, query="OCCLUDED")
+        return np.asarray(hit) != -1
 
     @property
     def class_name(self) -> str:
@@ -145,10 +164,17 @@ def prepare(part_mesh: PartMeshLike, instance_id: str = "") -> RenderTarget:
     corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]])
     centre = np.array([0.0, 0.0, 0.5 * (bounds[0, 2] + bounds[1, 2])])
     radius = float(np.linalg.norm(np.asarray(mesh.vertices) - centre, axis=1).max())
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(
+        scene=scene,
+        vertices=(np.asarray(mesh.vertices) - centre).astype(np.float32),
+        indices=np.asarray(mesh.faces).astype(np.int32),
+    )
     return RenderTarget(
         part_mesh=part_mesh,
         instance_id=instance_id,
-        intersector=RayMeshIntersector(mesh, scale_to_box=False),
+        scene=scene,
+        offset=centre,
         face_normals=np.asarray(mesh.face_normals, dtype=np.float64),
         face_origins=np.asarray(mesh.vertices, dtype=np.float64)[np.asarray(mesh.faces)[:, 0]],
         box_corners=corners,
@@ -212,6 +238,17 @@ class RenderedFrame:
     scene: Scene
 
 
+@functools.lru_cache(maxsize=4)
+def _pixel_rays(intr: Intrinsics, w: int, h: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Normalised image coordinates u' (W,), v' (H,) and ray lengths |(u', v', 1)| (H, W), float32."""
+    us = ((np.arange(w) - intr.cx) / intr.fx).astype(np.float32)
+    vs = ((np.arange(h) - intr.cy) / intr.fy).astype(np.float32)
+    ray_len = np.sqrt(us[None, :] ** 2 + vs[:, None] ** 2 + 1.0)
+    for a in (us, vs, ray_len):
+        a.flags.writeable = False
+    return us, vs, ray_len
+
+
 def _rot_z(deg: float) -> np.ndarray:
     c, s = math.cos(math.radians(deg)), math.sin(math.radians(deg))
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -230,13 +267,35 @@ def _pixel_box(points_cam: np.ndarray, intr: Intrinsics, width: int, height: int
     return u0, v0, u1, v1
 
 
-def _occluded(target: RenderTarget, origins: np.ndarray, direction: np.ndarray) -> np.ndarray:
-    """(N,) bool: whether rays from ``origins`` towards ``direction`` (object frame) hit the mesh."""
-    if len(origins) == 0:
-        return np.zeros(0, dtype=bool)
-    dirs = np.broadcast_to(direction, origins.shape)
-    hit = target.intersector._scene.run(origins, dirs, query="OCCLUDED")
-    return np.asarray(hit) != -1
+def _ground_shadow(target, ground_box, corner, cam, R, us, vs, depth_m, light) -> np.ndarray:
+    """Shadow mask of the ground pixels ``ground_box`` (a window of the image at ``corner`` = (u0, v0)).
+
+    Shadow rays go from every second pixel in both directions first; a pixel whose 3x3 neighbourhood of
+    such samples is all ground and all alike takes their value, the others (shadow edges, object
+    outlines) get their own ray. Exact up to shadow details thinner than two pixels.
+    """
+    u0, v0 = corner
+
+    def cast(vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
+        d = np.stack([us[uu + u0], vs[vv + v0], np.ones(len(uu), np.float32)], axis=1).astype(np.float64) @ R.T
+        points = cam + d * depth_m[vv + v0, uu + u0, None]
+        points[:, 2] = _SHADOW_EPS
+        return target.occluded(points, light)
+
+    known = ground_box[::2, ::2]
+    coarse = np.zeros(known.shape, dtype=np.uint8)
+    cv_, cu_ = np.nonzero(known)
+    coarse[cv_, cu_] = cast(2 * cv_, 2 * cu_)
+    kernel = np.ones((3, 3), np.uint8)
+    certain = (cv2.erode(known.astype(np.uint8), kernel) > 0) & (
+        (cv2.erode(coarse, kernel) > 0) | (cv2.dilate(coarse, kernel) == 0)
+    )
+    h, w = ground_box.shape
+    shadow = np.repeat(np.repeat(coarse > 0, 2, axis=0), 2, axis=1)[:h, :w]
+    exact = ground_box & ~np.repeat(np.repeat(certain, 2, axis=0), 2, axis=1)[:h, :w]
+    ev, eu = np.nonzero(exact)
+    shadow[ev, eu] = cast(ev, eu)
+    return shadow & ground_box
 
 
 def render(target: RenderTarget | PartMeshLike, scene: Scene) -> RenderedFrame:
@@ -250,88 +309,65 @@ def render(target: RenderTarget | PartMeshLike, scene: Scene) -> RenderedFrame:
     cam = to_object @ pose[:3, 3]  # camera centre, object frame
     light = to_object @ np.asarray(scene.light_direction)
 
-    # Camera-frame ray directions with z = 1, so a ray parameter t is the camera-frame depth.
-    us = (np.arange(w) - intr.cx) / intr.fx
-    vs = (np.arange(h) - intr.cy) / intr.fy
-    dirs = R[:, 0][None, None] * us[None, :, None] + R[:, 1][None, None] * vs[:, None, None] + R[:, 2]
+    # Camera-frame ray directions (u', v', 1), so a ray parameter t is the camera-frame depth;
+    # object-frame directions are R @ (u', v', 1).
+    us, vs, ray_len = _pixel_rays(intr, w, h)
 
-    # Ground plane z = 0 (analytic).
-    dz = dirs[..., 2]
+    # Ground plane z = 0 (analytic): t = -cam_z / dir_z where the ray points down.
+    dz = (R[2, 0] * us[None, :] + R[2, 1] * vs[:, None] + R[2, 2]).astype(np.float32)
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_ground = np.where(dz < 0, -cam[2] / dz, np.inf)
-    t_ground[t_ground > MAX_CLEAN_DEPTH_M] = np.inf
-    ground = np.isfinite(t_ground)
+        t_ground = np.where(dz < 0, np.float32(-cam[2]) / dz, np.float32(np.inf))
+    ground = t_ground <= MAX_CLEAN_DEPTH_M
+    depth_m = np.where(ground, t_ground, np.float32(0.0))
+    cos_inc = np.where(ground, np.abs(dz) / ray_len, np.float32(0.0))
+    radiance = np.full((h, w), scene.background_intensity, dtype=np.float32)
+    radiance[ground] = scene.ground_albedo * (scene.ambient + scene.light_strength * max(light[2], 0.0))
 
-    # Mesh rays inside the projected bounding box.
-    corners_cam = (target.box_corners - cam) @ R
-    u0, v0, u1, v1 = _pixel_box(corners_cam, intr, w, h)
-    t_obj = np.full((h, w), np.inf)
-    face = np.full((h, w), -1, dtype=np.int64)
-    if u1 > u0 and v1 > v0:
-        box_dirs = dirs[v0:v1, u0:u1].reshape(-1, 3)
-        origins = np.broadcast_to(cam, box_dirs.shape)
-        prim = np.asarray(target.intersector._scene.run(origins, box_dirs), dtype=np.int64)
-        hit = prim >= 0
-        f = prim[hit]
-        n = target.face_normals[f]
-        t_hit = np.einsum("ij,ij->i", n, target.face_origins[f] - cam) / np.einsum("ij,ij->i", n, box_dirs[hit])
-        t_box = np.full(len(prim), np.inf)
-        t_box[hit] = t_hit
-        f_box = np.full(len(prim), -1, dtype=np.int64)
-        f_box[hit] = f
-        t_obj[v0:v1, u0:u1] = t_box.reshape(v1 - v0, u1 - u0)
-        face[v0:v1, u0:u1] = f_box.reshape(v1 - v0, u1 - u0)
-    obj = (face >= 0) & (t_obj <= t_ground) & (t_obj > 0)
-    ground &= ~obj
-
-    depth_m = np.where(obj, t_obj, np.where(ground, t_ground, 0.0))
-    ray_len = np.linalg.norm(dirs, axis=-1)
-
-    # Shading normals facing the camera: face normals on the object, +z on the ground.
-    normals = np.zeros((h, w, 3))
-    normals[..., 2] = 1.0
-    n_obj = target.face_normals[face[obj]]
-    flip = np.einsum("ij,ij->i", n_obj, dirs[obj]) > 0
-    n_obj[flip] *= -1
-    normals[obj] = n_obj
-    cos_inc = np.abs(np.einsum("hwc,hwc->hw", normals, dirs)) / ray_len
-    cos_inc[~(obj | ground)] = 0.0
-
-    # Direct light with cast shadows.
-    n_dot_l = np.clip(normals @ light, 0.0, None)
-    lit = (obj | ground) & (n_dot_l > 0)
-    shadow_candidates = lit & obj
-    footprint = target.box_corners - np.outer(target.box_corners[:, 2] / light[2], light)
-    su0, sv0, su1, sv1 = _pixel_box(
-        (np.vstack([target.box_corners, footprint]) - cam) @ R, intr, w, h
-    )
-    near_shadow = np.zeros((h, w), dtype=bool)
-    near_shadow[sv0:sv1, su0:su1] = True
-    shadow_candidates |= lit & ground & near_shadow
-    points = cam + dirs[shadow_candidates] * depth_m[shadow_candidates][:, None]
-    points += normals[shadow_candidates] * _SHADOW_EPS
-    in_shadow = np.zeros((h, w), dtype=bool)
-    in_shadow[shadow_candidates] = _occluded(target, points, light)
-    direct = np.where(in_shadow, 0.0, n_dot_l) * scene.light_strength
-
-    albedo = np.full((h, w), scene.ground_albedo)
-    face_parts = np.asarray(target.part_mesh.face_parts, dtype=np.int64)
-    part = face_parts[face[obj]]
-    albedo[obj] = np.asarray(scene.part_albedo)[part]
-    radiance = albedo * (scene.ambient + direct)
-    radiance[~(obj | ground)] = scene.background_intensity
-    rng = np.random.default_rng([scene.seed, 1])
-    grey = radiance * 255.0 + rng.normal(0.0, scene.intensity_noise, size=(h, w))
-    intensity = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
-
+    # Mesh rays inside the projected bounding box (object pixels = mesh hits in front of the ground).
+    u0, v0, u1, v1 = _pixel_box((target.box_corners - cam) @ R, intr, w, h)
     part_index = np.zeros((h, w), dtype=np.int16)
-    part_index[obj] = part + 1
+    if u1 > u0 and v1 > v0:
+        grid = np.stack(np.broadcast_arrays(us[None, u0:u1], vs[v0:v1, None], np.float32(1.0)), axis=-1)
+        box_dirs = grid.reshape(-1, 3).astype(np.float64) @ R.T
+        prim = target.first_hits(cam, box_dirs).reshape(v1 - v0, u1 - u0)
+        vv, uu = np.nonzero(prim >= 0)
+        f = prim[vv, uu]
+        d = box_dirs.reshape(v1 - v0, u1 - u0, 3)[vv, uu]
+        n = target.face_normals[f]
+        n_dot_d = np.einsum("ij,ij->i", n, d)
+        t_hit = np.einsum("ij,ij->i", n, target.face_origins[f] - cam) / n_dot_d
+        vv, uu = vv + v0, uu + u0
+        keep = (t_hit > 0) & ~(t_hit > t_ground[vv, uu])
+        vv, uu, f, d, n, n_dot_d, t_hit = (a[keep] for a in (vv, uu, f, d, n, n_dot_d, t_hit))
+        n = np.where((n_dot_d > 0)[:, None], -n, n)  # shading normals face the camera
+        ground[vv, uu] = False
+        depth_m[vv, uu] = t_hit
+        cos_inc[vv, uu] = np.abs(n_dot_d) / np.linalg.norm(d, axis=1)
+        n_dot_l = np.clip(n @ light, 0.0, None)
+        lit = n_dot_l > 0
+        points = cam + d[lit] * t_hit[lit, None] + n[lit] * _SHADOW_EPS
+        n_dot_l[np.flatnonzero(lit)[target.occluded(points, light)]] = 0.0
+        part = np.asarray(target.part_mesh.face_parts, dtype=np.int64)[f]
+        albedo = np.asarray(scene.part_albedo)[part]
+        radiance[vv, uu] = albedo * (scene.ambient + scene.light_strength * n_dot_l)
+        part_index[vv, uu] = part + 1
+
+    # Cast shadows on the ground, only inside the image box of the shadow's possible footprint.
+    if light[2] > 0:
+        footprint = target.box_corners - np.outer(target.box_corners[:, 2] / light[2], light)
+        su0, sv0, su1, sv1 = _pixel_box((np.vstack([target.box_corners, footprint]) - cam) @ R, intr, w, h)
+        shadow = _ground_shadow(target, ground[sv0:sv1, su0:su1], (su0, sv0), cam, R, us, vs, depth_m, light)
+        radiance[sv0:sv1, su0:su1][shadow] = scene.ground_albedo * scene.ambient
+
+    rng = np.random.default_rng([scene.seed, 1])
+    grey = radiance * np.float32(255.0) + standard_normal(rng, (h, w)) * np.float32(scene.intensity_noise)
+    intensity = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
     depth_mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
     return RenderedFrame(
         intensity=intensity,
         depth=depth_mm,
         part_index=part_index,
-        cos_incidence=cos_inc.astype(np.float32),
+        cos_incidence=cos_inc.astype(np.float32, copy=False),
         intrinsics=intr,
         camera_pose=pose,
         rotation_deg=scene.rotation_deg,

@@ -12,7 +12,7 @@ Corruptions (each with a configurable probability; :meth:`SegmenterConfig.clean`
 - ragged borders: pixels at borders between segments take a neighbour's id, object pixels at the
   object's outline drop to background;
 - slivers: small segments of a few pixels along borders;
-- drop: whole segments become background (at least one segment is always kept).
+- drop: small segments become background (at least one segment is always kept).
 
 Segment ids are shuffled random numbers, unrelated to part indices.
 """
@@ -47,8 +47,9 @@ class SegmenterConfig:
     p_slivers: float = 0.5
     max_slivers: int = 4
     sliver_radius_px: tuple[int, int] = (1, 3)
-    #: Per segment: becomes background.
-    p_drop: float = 0.04
+    #: Per segment smaller than ``drop_max_fraction`` of the object: becomes background.
+    p_drop: float = 0.05
+    drop_max_fraction: float = 0.25
     #: Components smaller than this join their part's largest segment instead of standing alone.
     min_component_pixels: int = 12
     #: Pixels without a depth reading are never part of a segment.
@@ -216,7 +217,9 @@ def segment(
 
     ids = np.unique(seg[seg > 0])
     if config.p_drop > 0 and len(ids) > 1:
-        drop = ids[rng.random(len(ids)) < config.p_drop]
+        sizes = np.bincount(seg.ravel(), minlength=int(seg.max()) + 1)[ids]
+        small = sizes < config.drop_max_fraction * sizes.sum()
+        drop = ids[(rng.random(len(ids)) < config.p_drop) & small]
         if len(drop) == len(ids):
             drop = drop[1:]
         seg[np.isin(seg, drop)] = 0

@@ -12,6 +12,7 @@ the best validation epoch (what ``part-train export`` ships).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -26,7 +27,7 @@ import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader, DistributedSampler, Subset
+from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, SequentialSampler, Subset
 from tqdm import tqdm
 
 from service.samples import expand_channels
@@ -140,12 +141,19 @@ def _subset(ds: PartsDataset, limit: int | None, seed: int) -> PartsDataset | Su
     return Subset(ds, np.sort(np.random.default_rng(seed).choice(len(ds), limit, replace=False)).tolist())
 
 
+def _batches(ds, sampler, batch_size: int, workers: int) -> DataLoader:
+    """Batches fetched whole: the dataset gets each batch's index list (one vectorised fetch, no collation)."""
+    return DataLoader(
+        ds, sampler=BatchSampler(sampler, batch_size, drop_last=False), batch_size=None, num_workers=workers
+    )
+
+
 @torch.no_grad()
 def validate(net: PartNet, ds, cfg: TrainConfig, rank: int, world: int) -> dict[str, float]:
     """Validation loss and metrics over ``ds``, each rank taking every ``world``-th sample."""
     net.eval()
     share = Subset(ds, list(range(rank, len(ds), world)))
-    loader = DataLoader(share, batch_size=4 * cfg.batch_size, num_workers=cfg.workers)
+    loader = _batches(share, SequentialSampler(share), 4 * cfg.batch_size, cfg.workers)
     sums: dict[str, float] = {}
     for x, y in loader:
         logits = net(x)
@@ -165,6 +173,15 @@ def _save(path: Path, state: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
     tmp.replace(path)
+
+
+def weights_sha256(net: torch.nn.Module) -> str:
+    """SHA-256 of the network's parameters and buffers (compare ranks or runs bit for bit)."""
+    digest = hashlib.sha256()
+    for name, tensor in net.state_dict().items():
+        digest.update(name.encode())
+        digest.update(tensor.detach().cpu().contiguous().numpy().tobytes())
+    return digest.hexdigest()
 
 
 def _fmt_time(seconds: float) -> str:
@@ -189,7 +206,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     state = torch.load(ckpt_path, weights_only=False) if resume else None
     train_ds = PartsDataset(load_split(Path(cfg.data), "train"), channels, rotation_bins=cfg.rotation_bins)
     if state is not None:
-        mean, scale = np.asarray(state["mean"]), np.asarray(state["scale"])
+        mean, scale = np.asarray(state["mean"], np.float32), np.asarray(state["scale"], np.float32)
     else:
         mean, scale = train_ds.statistics(cfg.stat_samples, cfg.seed)
     train_ds.mean, train_ds.scale = mean, scale
@@ -199,7 +216,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     if len(train_set) == 0 or len(val_set) == 0:
         raise ValueError(f"{cfg.data}: the train and val splits need at least one part each")
     sampler = DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)
-    loader = DataLoader(train_set, batch_size=cfg.batch_size, sampler=sampler, num_workers=cfg.workers)
+    loader = _batches(train_set, sampler, cfg.batch_size, cfg.workers)
 
     # --- model, optimiser, schedule ---------------------------------------------------------------
     net = PartNet(net_cfg)
@@ -207,9 +224,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     if cfg.optimizer == "adam":
         optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     else:
-        optimizer = torch.optim.SGD(
-            net.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay
-        )
+        optimizer = torch.optim.SGD(net.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
     scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
         optimizer, factor=cfg.plateau_factor, patience=cfg.plateau_patience
     )
@@ -321,14 +336,17 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     if world > 1:
         dist.barrier()
     summary = {
+        "rank": rank,
+        "world_size": world,
         "checkpoint": str(ckpt_path),
         "best_val_loss": best_val,
         "epochs": epoch,
         "stopped": stopped,
         "train_samples_per_s": speed,
         "minutes": (time.monotonic() - t_start) / 60,
+        "weights_sha256": weights_sha256(net),
     }
-    say(f"done: {json.dumps(summary)}")
+    print(f"rank {rank} done: {json.dumps(summary)}", flush=True)
     return summary
 
 

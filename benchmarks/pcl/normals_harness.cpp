@@ -6,7 +6,7 @@
 // IN:  int32 height, int32 width, then height*width*3 float32 camera-frame points (metres, NaN = no reading).
 // OUT: height*width*3 float32 normals (NaN where undefined or outside the ROI).
 // With a ROI (half-open pixel box) the estimator gets the ROI's point indices (computeFeaturePart).
-// Prints one line: "best_ms=<float> median_ms=<float> runs=<int>"; only setInputCloud + compute are timed.
+// Prints the wall time in milliseconds of each run, one per line; only setInputCloud + compute are timed.
 #include <pcl/features/integral_image_normal.h>
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
@@ -87,7 +87,6 @@ int main(int argc, char** argv) {
   std::fwrite(out.data(), sizeof(float), out.size(), o);
   std::fclose(o);
 
-  std::sort(times_ms.begin(), times_ms.end());
-  std::printf("best_ms=%.3f median_ms=%.3f runs=%d\n", times_ms.front(), times_ms[times_ms.size() / 2], runs);
+  for (const double t : times_ms) std::printf("%.4f\n", t);
   return 0;
 }

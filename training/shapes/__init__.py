@@ -19,6 +19,8 @@ import trimesh
 
 from service.labels import CLASS_PARTS, CLASSES, FULL_PART_INDEX
 
+from .primitives import merge
+
 
 @dataclass(frozen=True)
 class InstanceSpec:
@@ -52,9 +54,7 @@ class PartMesh:
             raise ValueError(f"unknown class {self.class_name!r}; expected one of {CLASSES}")
         self.face_parts = np.asarray(self.face_parts, dtype=np.int64)
         if self.face_parts.shape != (len(self.mesh.faces),):
-            raise ValueError(
-                f"face_parts has shape {self.face_parts.shape}, mesh has {len(self.mesh.faces)} faces"
-            )
+            raise ValueError(f"face_parts has shape {self.face_parts.shape}, mesh has {len(self.mesh.faces)} faces")
 
     def part_mask(self, part: str) -> np.ndarray:
         """Boolean face mask of the full part ``part`` (``"chair.seat"``) or short name (``"seat"``)."""
@@ -101,7 +101,7 @@ def assemble(class_name: str, parts: Sequence[tuple[str, trimesh.Trimesh]]) -> P
         if full not in FULL_PART_INDEX or name not in CLASS_PARTS[class_name]:
             raise ValueError(f"{name!r} is not a part of {class_name!r}: {CLASS_PARTS[class_name]}")
         labels.append(np.full(len(mesh.faces), FULL_PART_INDEX[full], dtype=np.int64))
-    mesh = trimesh.util.concatenate([m for _, m in parts])
+    mesh = merge(m for _, m in parts)
     return PartMesh(mesh=mesh, face_parts=np.concatenate(labels), class_name=class_name)
 
 

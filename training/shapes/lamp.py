@@ -134,7 +134,9 @@ def _arc_floor(rng) -> list[tuple[str, trimesh.Trimesh]]:
     reach = rng.uniform(0.6, 1.1)
     t = np.linspace(0, np.pi, 14)
     # A half-ellipse from the base up and over to the reach, ending pointing down.
-    path = np.column_stack([reach * (1 - np.cos(t)) / 2, np.zeros_like(t), base_h + (height - base_h) * np.sin(t) ** 0.7])
+    path = np.column_stack(
+        [reach * (1 - np.cos(t)) / 2, np.zeros_like(t), base_h + (height - base_h) * np.sin(t) ** 0.7]
+    )
     path = path[: int(len(path) * rng.uniform(0.7, 0.82))]
     parts.append(("holder", tube(path, rng.uniform(0.01, 0.016))))
     end = path[-1]

@@ -8,6 +8,7 @@ at most each) because every generated object is ray-cast thousands of times.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
+from functools import cache
 
 import numpy as np
 import trimesh
@@ -20,81 +21,131 @@ def _mesh(vertices: np.ndarray, faces: np.ndarray) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.asarray(vertices, dtype=np.float64), np.asarray(faces, dtype=np.int64), process=False)
 
 
-def box(size: Sequence[float], center: Sequence[float], yaw: float = 0.0) -> trimesh.Trimesh:
-    """Axis-aligned box of extents ``size`` (x, y, z) centred at ``center``, optionally turned by ``yaw``
-    about the vertical axis through its centre."""
-    mesh = trimesh.creation.box(extents=size)
-    if yaw:
-        mesh.apply_transform(trimesh.transformations.rotation_matrix(yaw, (0, 0, 1)))
-    mesh.apply_translation(center)
-    return mesh
+def box(size: Sequence[float], center: Sequence[float]) -> trimesh.Trimesh:
+    """Axis-aligned box of extents ``size`` (x, y, z) centred at ``center``."""
+    corners = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                      [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
+    return _mesh(corners * np.asarray(size, dtype=float) + np.asarray(center, dtype=float), faces)
 
 
-def _frame_to(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
-    """Homogeneous transform taking the local +z axis to the direction p0 -> p1, origin at the midpoint."""
-    direction = p1 - p0
-    transform = trimesh.geometry.align_vectors([0.0, 0.0, 1.0], direction / np.linalg.norm(direction))
-    transform[:3, 3] = (p0 + p1) / 2.0
-    return transform
+def _axis_rotation(direction: np.ndarray) -> np.ndarray:
+    """3x3 rotation taking +z onto the unit vector ``direction`` (Rodrigues; exact for +-z)."""
+    z = np.array([0.0, 0.0, 1.0])
+    c = float(direction @ z)
+    if c > 1 - 1e-12:
+        return np.eye(3)
+    if c < -1 + 1e-12:
+        return np.diag([1.0, -1.0, -1.0])
+    v = np.cross(z, direction)
+    k = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + k + k @ k / (1 + c)
 
 
-def cylinder(p0: Sequence[float], p1: Sequence[float], radius: float, sections: int = 12) -> trimesh.Trimesh:
-    """Closed cylinder of ``radius`` with its axis from point ``p0`` to point ``p1``."""
+def _along(vertices: np.ndarray, faces: np.ndarray, p0, p1) -> trimesh.Trimesh:
+    """Place geometry built along +z (centred at the origin) on the segment p0 -> p1."""
     a, b = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
-    return trimesh.creation.cylinder(radius=radius, segment=np.stack([a, b]), sections=sections)
+    direction = b - a
+    length = np.linalg.norm(direction)
+    if length <= 0:
+        raise ValueError("segment end points coincide")
+    return _mesh(vertices @ _axis_rotation(direction / length).T + (a + b) / 2, faces)
 
 
-def cone(p0: Sequence[float], p1: Sequence[float], r0: float, r1: float, sections: int = 12) -> trimesh.Trimesh:
-    """Closed truncated cone from ``p0`` (radius ``r0``) to ``p1`` (radius ``r1``); a radius may be 0."""
-    a, b = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
-    length = float(np.linalg.norm(b - a))
-    profile = np.array([[0.0, -length / 2], [r0, -length / 2], [r1, length / 2], [0.0, length / 2]])
-    mesh = revolve(profile, sections=sections)
-    mesh.apply_transform(_frame_to(a, b))
-    return mesh
-
-
-def capsule(p0: Sequence[float], p1: Sequence[float], radius: float) -> trimesh.Trimesh:
-    """Capsule (cylinder with hemispherical ends) of ``radius`` between points ``p0`` and ``p1``."""
-    a, b = np.asarray(p0, dtype=float), np.asarray(p1, dtype=float)
-    mesh = trimesh.creation.capsule(height=float(np.linalg.norm(b - a)), radius=radius, count=[10, 6])
-    mesh.apply_transform(_frame_to(a, b))
-    return mesh
-
-
-def ellipsoid(radii: Sequence[float], center: Sequence[float], rotation: np.ndarray | None = None) -> trimesh.Trimesh:
-    """Ellipsoid with semi-axes ``radii`` (x, y, z), optionally rotated by the 3x3 ``rotation``, at ``center``."""
-    mesh = trimesh.creation.icosphere(subdivisions=2)
-    vertices = mesh.vertices * np.asarray(radii, dtype=float)
-    if rotation is not None:
-        vertices = vertices @ np.asarray(rotation).T
-    return _mesh(vertices + np.asarray(center, dtype=float), mesh.faces)
+def _revolve_arrays(profile: np.ndarray, sections: int) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices and faces of the surface sweeping the (radius, height) polyline about +z; points on the
+    axis become single vertices. Faces point outwards for a profile running bottom -> out -> up."""
+    n = len(profile)
+    angles = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
+    vertices = np.stack(
+        [np.outer(profile[:, 0], np.cos(angles)), np.outer(profile[:, 0], np.sin(angles)),
+         np.repeat(profile[:, 1:2], sections, axis=1)], axis=-1,
+    ).reshape(-1, 3)  # fmt: skip
+    index = np.arange(n * sections).reshape(n, sections)
+    on_axis = profile[:, 0] <= 1e-12
+    index[on_axis] = index[on_axis, :1]
+    j = np.arange(sections)
+    k = (j + 1) % sections
+    a, b, c, d = index[:-1, j], index[:-1, k], index[1:, k], index[1:, j]
+    faces = np.concatenate([np.stack([a, b, c], -1).reshape(-1, 3), np.stack([a, c, d], -1).reshape(-1, 3)])
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    used, faces = np.unique(faces, return_inverse=True)
+    return vertices[used], faces.reshape(-1, 3)
 
 
 def revolve(profile_rz: np.ndarray, sections: int = SECTIONS, center: Sequence[float] = (0, 0, 0)) -> trimesh.Trimesh:
-    """Surface of revolution about the vertical axis.
+    """Surface of revolution about the vertical axis through ``center``.
 
-    ``profile_rz`` is an (N, 2) polyline of (radius, height) points; start and end it at radius 0
-    for a closed solid, or let it turn back on itself (outer wall up, inner wall down) for a shell.
+    ``profile_rz`` is an (N, 2) polyline of (radius, height) points running bottom -> out -> up; start
+    and end it at radius 0 for a closed solid, or let it turn back on itself (outer wall up, inner wall
+    down) for a shell.
     """
     profile = np.asarray(profile_rz, dtype=float)
     if profile.ndim != 2 or profile.shape[1] != 2 or len(profile) < 2:
         raise ValueError("profile_rz must be an (N, 2) array of (radius, height) with N >= 2")
     if np.any(profile[:, 0] < 0):
         raise ValueError("profile radii must be >= 0")
-    mesh = trimesh.creation.revolve(profile, sections=sections)
-    mesh.apply_translation(center)
-    return mesh
+    vertices, faces = _revolve_arrays(profile, sections)
+    return _mesh(vertices + np.asarray(center, dtype=float), faces)
+
+
+def cylinder(p0: Sequence[float], p1: Sequence[float], radius: float, sections: int = 12) -> trimesh.Trimesh:
+    """Closed cylinder of ``radius`` with its axis from point ``p0`` to point ``p1``."""
+    return cone(p0, p1, radius, radius, sections)
+
+
+def cone(p0: Sequence[float], p1: Sequence[float], r0: float, r1: float, sections: int = 12) -> trimesh.Trimesh:
+    """Closed truncated cone from ``p0`` (radius ``r0``) to ``p1`` (radius ``r1``); a radius may be 0."""
+    h = float(np.linalg.norm(np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float))) / 2
+    profile = np.array([[0.0, -h], [r0, -h], [r1, h], [0.0, h]])
+    return _along(*_revolve_arrays(profile, sections), p0, p1)
+
+
+def capsule(p0: Sequence[float], p1: Sequence[float], radius: float, sections: int = 10) -> trimesh.Trimesh:
+    """Capsule (cylinder with hemispherical ends) of ``radius`` between points ``p0`` and ``p1``."""
+    h = float(np.linalg.norm(np.asarray(p1, dtype=float) - np.asarray(p0, dtype=float))) / 2
+    t = np.linspace(-np.pi / 2, 0.0, 4)
+    bottom = np.column_stack([radius * np.cos(t), -h + radius * np.sin(t)])
+    top = np.column_stack([radius * np.cos(t[::-1]), h - radius * np.sin(t[::-1])])
+    return _along(*_revolve_arrays(np.vstack([bottom, top]), sections), p0, p1)
+
+
+@cache
+def _unit_sphere(subdivisions: int) -> tuple[np.ndarray, np.ndarray]:
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions)
+    return np.array(sphere.vertices), np.array(sphere.faces)
+
+
+def ellipsoid(radii: Sequence[float], center: Sequence[float], rotation: np.ndarray | None = None) -> trimesh.Trimesh:
+    """Ellipsoid with semi-axes ``radii`` (x, y, z), optionally rotated by the 3x3 ``rotation``, at ``center``.
+    Small ones (largest semi-axis under 4 cm) get a coarser sphere (80 instead of 320 faces)."""
+    vertices, faces = _unit_sphere(1 if max(radii) < 0.04 else 2)
+    vertices = vertices * np.asarray(radii, dtype=float)
+    if rotation is not None:
+        vertices = vertices @ np.asarray(rotation).T
+    return _mesh(vertices + np.asarray(center, dtype=float), faces)
 
 
 def tube(points: np.ndarray, radius: float, sections: int = 8) -> trimesh.Trimesh:
-    """A bent rod: cylinders of ``radius`` along the polyline ``points`` (N, 3), with small spheres hiding
-    the joints. Used for handles, arms, tails and frames."""
+    """A bent rod of ``radius`` swept along the polyline ``points`` (N, 3), capped at both ends; the
+    cross-section frame is carried along the path (so it does not twist). For handles, arms, tails."""
     pts = np.asarray(points, dtype=float)
-    pieces = [cylinder(a, b, radius, sections) for a, b in zip(pts[:-1], pts[1:], strict=True)]
-    joint = trimesh.creation.icosphere(subdivisions=1, radius=radius)
-    pieces += [_mesh(joint.vertices + p, joint.faces) for p in pts[1:-1]]
-    return trimesh.util.concatenate(pieces)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 2:
+        raise ValueError("tube needs an (N >= 2, 3) polyline")
+    segments = np.diff(pts, axis=0)
+    segments /= np.linalg.norm(segments, axis=1, keepdims=True)
+    tangents = np.vstack([segments[:1], segments[:-1] + segments[1:], segments[-1:]])
+    tangents /= np.linalg.norm(tangents, axis=1, keepdims=True)
+    seed = np.eye(3)[np.argmin(np.abs(tangents[0]))]
+    normal = np.cross(tangents[0], seed)
+    angles = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
+    loops = []
+    for point, tangent in zip(pts, tangents, strict=True):
+        normal = normal - normal.dot(tangent) * tangent
+        normal /= np.linalg.norm(normal)
+        binormal = np.cross(tangent, normal)
+        loops.append(point + radius * (np.outer(np.cos(angles), normal) + np.outer(np.sin(angles), binormal)))
+    return loft(loops)
 
 
 def arc(center: Sequence[float], radius: float, start: float, stop: float, n: int, plane: str = "xz") -> np.ndarray:
@@ -126,10 +177,11 @@ def loft(loops: Sequence[np.ndarray]) -> trimesh.Trimesh:
     bottom, top = m * n, m * n + 1
     faces.append(np.stack([np.full(n, bottom), j, i], 1))
     faces.append(np.stack([np.full(n, top), (m - 1) * n + i, (m - 1) * n + j], 1))
-    mesh = _mesh(vertices, np.concatenate(faces))
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
+    faces = np.concatenate(faces)
+    tri = vertices[faces]
+    if np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() < 0:  # signed volume: inside out
+        faces = faces[:, ::-1]
+    return _mesh(vertices, faces)
 
 
 def outline(length: float, half_width: np.ndarray, x0: float = 0.0, n: int | None = None) -> np.ndarray:
@@ -178,4 +230,7 @@ def merge(meshes: Iterable[trimesh.Trimesh]) -> trimesh.Trimesh:
     items = list(meshes)
     if not items:
         raise ValueError("merge needs at least one mesh")
-    return items[0] if len(items) == 1 else trimesh.util.concatenate(items)
+    offsets = np.cumsum([0] + [len(m.vertices) for m in items[:-1]])
+    vertices = np.concatenate([np.asarray(m.vertices) for m in items])
+    faces = np.concatenate([np.asarray(m.faces) + o for m, o in zip(items, offsets, strict=True)])
+    return _mesh(vertices, faces)

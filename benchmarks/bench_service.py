@@ -1,0 +1,202 @@
+"""Benchmark of the HTTP service over loopback: latency and throughput at several concurrencies.
+
+Starts ``part-serve`` (``--model``, default the shipped ``models/part-perception.onnx`` if it exists, else
+the tiny test fixture model), sends a 640x480 frame with 4 parts as multipart requests from an httpx
+async client, and prints p50/p95/p99 latency (ms) and frames/s at concurrency 1, 8 and 32, beside the
+pure onnxruntime time of the same 4 parts (ratio end-to-end / model), the server's peak RSS, and the
+same concurrencies with cross-request batching off (``--max-batch 4``). ``--duration S`` adds a soak
+at concurrency 8 reporting errors and RSS growth.
+
+    python benchmarks/bench_service.py                      # short run
+    python benchmarks/bench_service.py --duration 120       # the full check with a 2-minute soak
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import httpx
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from service.camera import Intrinsics  # noqa: E402
+from service.model import PartModel  # noqa: E402
+from service.pipeline import Frame, Perceiver  # noqa: E402
+
+SHIPPED = REPO / "models" / "part-perception.onnx"
+
+
+def frame_arrays(h: int = 480, w: int = 640, parts: int = 4) -> dict[str, np.ndarray]:
+    """A box-like object 1.6 m away: a tilted surface with ``parts`` segments, background without depth."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    rgb = np.dstack([(xx // 3) % 256, (yy // 2) % 256, np.full((h, w), 120)]).astype(np.uint8)
+    depth = np.zeros((h, w), np.uint16)
+    segments = np.zeros((h, w), np.uint16)
+    top, bottom, left, right = 140, 360, 200, 440
+    depth[top:bottom, left:right] = (1600 + (xx[top:bottom, left:right] - left) // 2).astype(np.uint16)
+    edges = np.linspace(left, right, parts + 1).astype(int)
+    for k in range(parts):
+        segments[top + 20 * k : bottom, edges[k] : edges[k + 1]] = k + 1
+    return {"rgb": rgb, "depth": depth, "segments": segments}
+
+
+def encode(arrays: dict[str, np.ndarray]) -> dict[str, bytes]:
+    return {k: cv2.imencode(".png", v)[1].tobytes() for k, v in arrays.items()}
+
+
+def model_time_ms(model_path: Path, arrays: dict[str, np.ndarray], repeats: int = 200) -> float:
+    """Median onnxruntime time of one batched call on the frame's parts (single thread, as served)."""
+    model = PartModel(model_path, intra_op_threads=1)
+    frame = Frame(cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2GRAY), arrays["depth"], arrays["segments"].astype(np.int32),
+                  Intrinsics(), 1000.0)  # fmt: skip
+    inputs = Perceiver(model).preprocess(frame).inputs
+    for _ in range(10):
+        model.predict(inputs)
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        model.predict(inputs)
+        times.append((time.perf_counter() - t0) * 1000)
+    return float(np.median(times))
+
+
+def rss_mb(pid: int, key: str = "VmRSS") -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith(key + ":"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(model), "--log-level", "warning",
+           *extra]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"http://127.0.0.1:{port}/v1/health/ready", timeout=1).status_code == 200:
+                return proc
+        except httpx.TransportError:
+            time.sleep(0.1)
+    proc.kill()
+    raise RuntimeError("server did not become ready")
+
+
+async def load(url: str, files: dict[str, bytes], concurrency: int, requests: int | None, duration: float | None,
+               on_tick=None) -> dict:  # fmt: skip
+    """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds)."""
+    latencies, errors, sent = [], 0, 0
+    payload = {k: (f"{k}.png", v, "image/png") for k, v in files.items()}
+    limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
+    end = time.perf_counter() + duration if duration else None
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=30) as client:
+
+        async def worker():
+            nonlocal errors, sent
+            while (end is None and sent < requests) or (end is not None and time.perf_counter() < end):
+                sent += 1
+                t0 = time.perf_counter()
+                try:
+                    response = await client.post("/v1/perceive", files=payload)
+                    ok = response.status_code == 200
+                except httpx.HTTPError:
+                    ok = False
+                latencies.append((time.perf_counter() - t0) * 1000)
+                errors += not ok
+
+        async def ticker():
+            while on_tick is not None:
+                on_tick()
+                await asyncio.sleep(1.0)
+
+        tick = asyncio.create_task(ticker())
+        t0 = time.perf_counter()
+        await asyncio.gather(*(worker() for _ in range(concurrency)))
+        elapsed = time.perf_counter() - t0
+        tick.cancel()
+    lat = np.array(latencies)
+    return {
+        "n": len(lat),
+        "errors": errors,
+        "p50": np.percentile(lat, 50),
+        "p95": np.percentile(lat, 95),
+        "p99": np.percentile(lat, 99),
+        "fps": len(lat) / elapsed,
+    }
+
+
+def run_levels(url: str, files: dict[str, bytes], levels: list[int], per_level: int) -> dict[int, dict]:
+    asyncio.run(load(url, files, 4, 40, None))  # warm-up
+    return {c: asyncio.run(load(url, files, c, max(per_level, 10 * c), None)) for c in levels}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", type=Path, default=None, help="ONNX model (default: shipped, else fixture)")
+    parser.add_argument("--requests", type=int, default=200, help="requests per concurrency level (at least 10 x c)")
+    parser.add_argument("--levels", type=int, nargs="+", default=[1, 8, 32])
+    parser.add_argument("--duration", type=float, default=0, help="soak seconds at concurrency 8 (0 = no soak)")
+    parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
+    parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
+    args = parser.parse_args()
+
+    model = args.model or (SHIPPED if SHIPPED.is_file() else None)
+    if model is None:
+        from tests.fixture_model import build_tiny_model
+
+        model = build_tiny_model(Path(tempfile.mkdtemp()) / "tiny.onnx")
+        print(f"model: tiny fixture model ({model}); the shipped model is not there yet")
+    else:
+        print(f"model: {model}")
+    arrays = frame_arrays()
+    files = encode(arrays)
+    onnx_ms = model_time_ms(model, arrays)
+    print(f"frame: 640x480, 4 parts; onnxruntime alone (4 parts, 1 thread): {onnx_ms:.2f} ms; cpus: {os.cpu_count()}")
+
+    configs = [("batching on", args.server_args.split())]
+    if not args.no_compare:
+        configs.append(("batching off (--max-batch 4)", [*args.server_args.split(), "--max-batch", "4"]))
+    for label, extra in configs:
+        port = free_port()
+        proc = start_server(model, port, extra)
+        url = f"http://127.0.0.1:{port}"
+        try:
+            results = run_levels(url, files, args.levels, args.requests)
+            print(f"\n{label}: {' '.join(extra) or 'defaults'}")
+            print(f"{'conc':>5} {'n':>6} {'err':>4} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8} {'frames/s':>9} {'p50/onnx':>9}")
+            for c, r in results.items():
+                print(f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['p50']:>8.2f} {r['p95']:>8.2f} {r['p99']:>8.2f} "
+                      f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f}")  # fmt: skip
+            print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
+            if args.duration and label == "batching on":
+                samples = []
+                soak = asyncio.run(load(url, files, 8, None, args.duration, lambda: samples.append(rss_mb(proc.pid))))
+                settle = samples[max(1, len(samples) // 10)] if len(samples) > 1 else samples[0]
+                print(f"\nsoak {args.duration:.0f} s at concurrency 8: {soak['n']} requests, {soak['errors']} errors, "
+                      f"p50 {soak['p50']:.2f} ms, p99 {soak['p99']:.2f} ms, {soak['fps']:.1f} frames/s; RSS "
+                      f"{settle:.0f} MB after warm-up -> {samples[-1]:.0f} MB at the end "
+                      f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB")  # fmt: skip
+        finally:
+            proc.terminate()
+            proc.wait(30)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,151 @@
+"""The FastAPI application: :func:`create_app` (the factory uvicorn runs) and its lifespan.
+
+The lifespan loads the model in a worker thread after startup (``/v1/health/ready`` answers 503 until
+it is loaded) and, on shutdown, after uvicorn has finished the in-flight requests, drains the
+micro-batcher and stops the threads. ``python -m service.api.app --write-openapi openapi/openapi.json``
+regenerates the committed OpenAPI document.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging.config
+from collections.abc import AsyncIterator, Callable
+from pathlib import Path
+
+from fastapi import FastAPI
+from fastapi.openapi.utils import get_openapi
+
+from service.api.errors import install_error_handlers
+from service.api.logging import get_logger, log_config
+from service.api.middleware import RequestMiddleware
+from service.api.requests import PerceiveJSONRequest
+from service.api.routers import health, v1, v2
+from service.api.settings import Settings
+from service.api.state import ServiceState
+from service.model import ModelError, PartModel
+
+TITLE = "Part perception"
+DESCRIPTION = (
+    "Recognises objects through their parts in RGB-D frames with a segment mask (Gressmann et al., "
+    "VISAPP 2017): every segment gets a full-part label, each object a class by the parts' vote and a "
+    "rotation about the vertical axis. Errors are `{\"error\": {\"field\", \"message\"}}` naming the field at fault."
+)
+_log = get_logger("app")
+
+ModelLoader = Callable[[Settings], PartModel]
+
+
+def load_model(settings: Settings) -> PartModel:
+    """The default loader: ``settings.model`` with ``settings.threads`` onnxruntime threads."""
+    return PartModel(settings.model, intra_op_threads=settings.threads)
+
+
+async def _load(state: ServiceState, loader: ModelLoader) -> None:
+    try:
+        model = await asyncio.to_thread(loader, state.settings)
+    except (ModelError, OSError) as exc:
+        state.set_failed(str(exc))
+        _log.error("model failed to load", extra={"model": str(state.settings.model), "error": str(exc)})
+        return
+    state.set_model(model)
+    _log.info("model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version})
+
+
+def _validation_errors_as_400(schema: dict) -> None:
+    """FastAPI documents a 422 ``HTTPValidationError`` for validated bodies; the V2 routes answer those with a
+    400 in the API's error shape (see ``service.api.errors``), so document that instead."""
+    for operations in schema["paths"].values():
+        for operation in operations.values():
+            responses = operation.get("responses", {})
+            if "HTTPValidationError" in json.dumps(responses.get("422", {})):
+                del responses["422"]
+                responses.setdefault("400", {"description": "Invalid request.", "content": {"application/json": {
+                    "schema": {"$ref": "#/components/schemas/ErrorResponse"}}}})  # fmt: skip
+    components = schema["components"]["schemas"]
+    if "HTTPValidationError" not in json.dumps(schema["paths"]):
+        components.pop("HTTPValidationError", None)
+        components.pop("ValidationError", None)
+
+
+def _openapi(app: FastAPI) -> Callable[[], dict]:
+    """The schema generator: FastAPI's, plus the request models only ``openapi_extra`` refers to."""
+
+    def openapi() -> dict:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title, version=app.version, description=app.description, routes=app.routes
+            )
+            extra = PerceiveJSONRequest.model_json_schema(ref_template="#/components/schemas/{model}")
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            components.update(extra.pop("$defs", {}))
+            components["PerceiveJSONRequest"] = extra
+            _validation_errors_as_400(schema)
+            schema["components"]["schemas"] = dict(sorted(components.items()))
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    return openapi
+
+
+def create_app(settings: Settings | None = None, model: PartModel | None = None, loader: ModelLoader = load_model):
+    """The app. ``settings`` default to the ``PART_*`` environment; a given ``model`` is served at once
+    (no loading, no lifespan needed), otherwise ``loader(settings)`` runs in a thread at startup."""
+    settings = settings or Settings.from_env()
+    state = ServiceState(settings)
+    if model is not None:
+        state.set_model(model)
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        loading = asyncio.create_task(_load(state, loader)) if state.model is None else None
+        yield
+        if loading is not None and not loading.done():
+            loading.cancel()
+        await asyncio.to_thread(state.close)
+        _log.info("shut down")
+
+    app = FastAPI(
+        title=TITLE,
+        description=DESCRIPTION,
+        version=v2.SERVER_VERSION,
+        lifespan=lifespan,
+    )
+    app.state.service = state
+    app.add_middleware(RequestMiddleware, metrics=state.metrics, max_body_bytes=settings.max_body_bytes)
+    install_error_handlers(app)
+    app.include_router(v1.router)
+    app.include_router(v2.router)
+    app.include_router(health.router)
+    app.openapi = _openapi(app)
+    return app
+
+
+def openapi_document() -> dict:
+    """The OpenAPI document of the app (independent of settings and model)."""
+    return create_app(Settings()).openapi()
+
+
+def write_openapi(path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(openapi_document(), indent=2, ensure_ascii=False) + "\n")
+    return path
+
+
+def configure_logging(level: str) -> None:
+    logging.config.dictConfig(log_config(level))
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description="The part-perception app module.")
+    parser.add_argument("--write-openapi", metavar="PATH", required=True, help="write the OpenAPI document to PATH")
+    args = parser.parse_args(argv)
+    print(write_openapi(args.write_openapi))
+
+
+if __name__ == "__main__":
+    main()

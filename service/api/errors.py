@@ -1,0 +1,108 @@
+"""The one error shape of the API, ``{"error": {"field": ..., "message": ...}}``, and its handlers.
+
+Bad input is a 4xx naming the field at fault; only genuine bugs are a 500 (the catch-all lives in
+:class:`service.api.middleware.RequestMiddleware`, so the worker keeps serving).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from service.imaging import ImageError, ImageTooLarge
+from service.pipeline import FrameError
+
+
+class ErrorDetail(BaseModel):
+    field: str | None = Field(description="The request field at fault (dotted path), null when none is.")
+    message: str
+
+
+class ErrorResponse(BaseModel):
+    error: ErrorDetail
+
+
+class ApiError(Exception):
+    """An error response: HTTP ``status``, the ``field`` at fault and a ``message``."""
+
+    def __init__(self, status: int, field: str | None, message: str):
+        super().__init__(f"{status} {field}: {message}")
+        self.status = status
+        self.field = field
+        self.message = message
+
+
+def error_response(status: int, field: str | None, message: str, headers: dict | None = None) -> JSONResponse:
+    return JSONResponse({"error": {"field": field, "message": message}}, status_code=status, headers=headers)
+
+
+def error_example(field: str | None, message: str) -> dict:
+    return {"error": {"field": field, "message": message}}
+
+
+def validation_error_field(errors: Sequence[dict], prefix: str | None = None) -> tuple[str, str]:
+    """(dotted field path, message) of the first pydantic error; ``loc`` ``("body", "options", "top_k")``
+    becomes ``"options.top_k"``."""
+    first = errors[0]
+    loc = [str(p) for p in first.get("loc", ())]
+    if loc and loc[0] == "body":
+        loc = loc[1:]
+    if prefix:
+        loc = [prefix, *loc]
+    message = first.get("msg", "invalid value")
+    if len(errors) > 1:
+        message += f" (and {len(errors) - 1} more error(s))"
+    return ".".join(loc) or (prefix or "body"), message
+
+
+#: Documented error responses of the request-taking endpoints.
+ERROR_RESPONSES: dict[int | str, dict] = {
+    400: {"model": ErrorResponse, "description": "Malformed body.", "content": {"application/json": {
+        "example": error_example("body", "is not valid JSON: Invalid JSON: EOF while parsing a value")}}},
+    413: {"model": ErrorResponse, "description": "Body or image too large.", "content": {"application/json": {
+        "example": error_example("rgb", "has 8000x8000 pixels, more than the limit of 16777216")}}},
+    415: {"model": ErrorResponse, "description": "Unsupported media type.", "content": {"application/json": {
+        "example": error_example("content-type", "must be multipart/form-data or application/json")}}},
+    422: {"model": ErrorResponse, "description": "A field is missing or invalid.", "content": {"application/json": {
+        "example": error_example("depth", "must be 16-bit, got 8-bit")}}},
+}  # fmt: skip
+
+
+async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
+    return error_response(exc.status, exc.field, exc.message)
+
+
+async def _image_error(request: Request, exc: ImageError) -> JSONResponse:
+    return error_response(413 if isinstance(exc, ImageTooLarge) else 422, exc.field, exc.message)
+
+
+async def _frame_error(request: Request, exc: FrameError) -> JSONResponse:
+    return error_response(422, exc.field, exc.message)
+
+
+async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
+    field, message = validation_error_field(exc.errors())
+    # The Open Inference Protocol answers every bad request with 400.
+    status = 400 if request.url.path.startswith("/v2/") else 422
+    if exc.errors() and exc.errors()[0].get("type") == "json_invalid":
+        status, field = 400, "body"
+    return error_response(status, field, message)
+
+
+async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
+    field = "body" if exc.status_code in (400, 413) else None
+    message = exc.detail if isinstance(exc.detail, str) else str(exc.detail)
+    return error_response(exc.status_code, field, message, headers=getattr(exc, "headers", None))
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(ApiError, _api_error)
+    app.add_exception_handler(ImageError, _image_error)
+    app.add_exception_handler(FrameError, _frame_error)
+    app.add_exception_handler(RequestValidationError, _validation_error)
+    app.add_exception_handler(StarletteHTTPException, _http_error)

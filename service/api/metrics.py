@@ -1,0 +1,69 @@
+"""Prometheus metrics of one app instance (own registry, so several apps can live in one process).
+
+With ``--workers > 1`` every worker process exposes its own counts on ``/metrics``.
+"""
+
+from __future__ import annotations
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+
+_LATENCY_BUCKETS = (0.002, 0.005, 0.01, 0.015, 0.025, 0.04, 0.06, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
+_COUNT_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
+
+
+class Metrics:
+    """Request counts by endpoint and status, latencies, batch sizes and parts per request."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.requests = Counter(
+            "part_http_requests",
+            "HTTP requests by endpoint (route template), method and status code.",
+            ["endpoint", "method", "status"],
+            registry=self.registry,
+        )
+        self.latency = Histogram(
+            "part_http_request_duration_seconds",
+            "HTTP request latency by endpoint, seconds.",
+            ["endpoint"],
+            buckets=_LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+        self.in_flight = Gauge("part_http_requests_in_flight", "HTTP requests being served.", registry=self.registry)
+        self.batch_parts = Histogram(
+            "part_batch_parts", "Parts (rows) per batched model call.", buckets=_COUNT_BUCKETS, registry=self.registry
+        )
+        self.batch_requests = Histogram(
+            "part_batch_requests", "Requests per batched model call.", buckets=_COUNT_BUCKETS, registry=self.registry
+        )
+        self.model_latency = Histogram(
+            "part_model_duration_seconds",
+            "Duration of one batched model call, seconds.",
+            buckets=_LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+        self.parts_per_request = Histogram(
+            "part_parts_per_request",
+            "Segments (parts) per perceive request, classified or not.",
+            buckets=_COUNT_BUCKETS,
+            registry=self.registry,
+        )
+        self.stage_latency = Histogram(
+            "part_stage_duration_seconds",
+            "Perceive request stages (decode, preprocess, queue, model, postprocess), seconds.",
+            ["stage"],
+            buckets=_LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+
+    def observe_batch(self, rows: int, requests: int, seconds: float) -> None:
+        self.batch_parts.observe(rows)
+        self.batch_requests.observe(requests)
+        self.model_latency.observe(seconds)
+
+    def observe_request(self, endpoint: str, method: str, status: int, seconds: float) -> None:
+        self.requests.labels(endpoint=endpoint, method=method, status=str(status)).inc()
+        self.latency.labels(endpoint=endpoint).observe(seconds)
+
+    def exposition(self) -> bytes:
+        return generate_latest(self.registry)

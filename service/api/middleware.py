@@ -1,0 +1,113 @@
+"""The outer ASGI middleware of every HTTP request: request id, access log, metrics, last-resort 500."""
+
+from __future__ import annotations
+
+import re
+import time
+import uuid
+
+from starlette.datastructures import Headers, MutableHeaders
+from starlette.exceptions import HTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from service.api.errors import error_response
+from service.api.logging import get_logger, request_id
+from service.api.metrics import Metrics
+
+REQUEST_ID_HEADER = "X-Request-ID"
+_VALID_REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
+_log = get_logger("http")
+
+
+def _endpoint(scope: Scope) -> str:
+    """The matched route's path template (bounded label values for metrics), "unmatched" otherwise."""
+    route = scope.get("route")
+    return getattr(route, "path", None) or "unmatched"
+
+
+class BodyTooLarge(HTTPException):
+    """The streamed request body passed the limit (an HTTPException, so FastAPI's body parsing re-raises it)."""
+
+    def __init__(self, limit: int):
+        super().__init__(413, f"request body is larger than the limit of {limit} bytes")
+
+
+class RequestMiddleware:
+    """Takes the client's ``X-Request-ID`` (or makes one) and returns it, logs one JSON line per request,
+    counts it in :class:`Metrics`, enforces ``max_body_bytes`` (a declared ``Content-Length`` above it is a 413
+    before anything is read; a longer streamed body raises :class:`BodyTooLarge` from ``receive``, which the
+    HTTP error handler turns into a 413), and turns an unhandled exception into a JSON 500 instead of a
+    dropped connection (logged with its traceback)."""
+
+    def __init__(self, app: ASGIApp, metrics: Metrics, max_body_bytes: int):
+        self.app = app
+        self.metrics = metrics
+        self.max_body_bytes = max_body_bytes
+
+    def _declared_too_large(self, headers: Headers) -> bool:
+        try:
+            return int(headers.get("content-length", "0")) > self.max_body_bytes
+        except ValueError:
+            return False
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = Headers(scope=scope)
+        given = headers.get(REQUEST_ID_HEADER)
+        rid = given if given and _VALID_REQUEST_ID.match(given) else uuid.uuid4().hex
+        token = request_id.set(rid)
+        start = time.perf_counter()
+        status = 500
+        started = False
+
+        async def send_with_id(message: Message) -> None:
+            nonlocal status, started
+            if message["type"] == "http.response.start":
+                started = True
+                status = message["status"]
+                MutableHeaders(scope=message)[REQUEST_ID_HEADER] = rid
+            await send(message)
+
+        received = 0
+
+        async def receive_with_limit() -> Message:
+            nonlocal received
+            message = await receive()
+            if message["type"] == "http.request":
+                received += len(message.get("body", b""))
+                if received > self.max_body_bytes:
+                    raise BodyTooLarge(self.max_body_bytes)
+            return message
+
+        self.metrics.in_flight.inc()
+        try:
+            if self._declared_too_large(headers):
+                message = f"request body is larger than the limit of {self.max_body_bytes} bytes"
+                await error_response(413, "body", message)(scope, receive, send_with_id)
+            else:
+                await self.app(scope, receive_with_limit, send_with_id)
+        except Exception:
+            _log.exception("unhandled error", extra={"method": scope["method"], "path": scope["path"]})
+            status = 500
+            if not started:
+                response = error_response(500, None, "internal server error", headers={REQUEST_ID_HEADER: rid})
+                await response(scope, receive, send)
+        finally:
+            seconds = time.perf_counter() - start
+            self.metrics.in_flight.dec()
+            endpoint = _endpoint(scope)
+            self.metrics.observe_request(endpoint, scope["method"], status, seconds)
+            _log.info(
+                "request",
+                extra={
+                    "method": scope["method"],
+                    "path": scope["path"],
+                    "endpoint": endpoint,
+                    "status": status,
+                    "duration_ms": round(seconds * 1000, 3),
+                    "client": (scope.get("client") or ("-",))[0],
+                },
+            )
+            request_id.reset(token)

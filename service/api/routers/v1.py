@@ -1,0 +1,207 @@
+"""``POST /v1/perceive`` (multipart or JSON) and ``GET /v1/model``.
+
+A perceive request: body parsing on the event loop, decoding and preprocessing in the thread pool,
+the model call through the micro-batcher, postprocessing, with each stage's time in ``timings_ms``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+from fastapi import APIRouter, Request
+
+from service.api.errors import ERROR_RESPONSES, ApiError, error_example
+from service.api.requests import PerceiveInput, parse_json, parse_multipart
+from service.api.responses import ModelDescription, describe_model
+from service.api.state import ServiceState, get_state
+from service.imaging import decode_depth, decode_intensity, decode_segments
+from service.pipeline import Frame, Perceiver, Prepared
+from service.schemas import PerceptionResponse
+
+router = APIRouter(prefix="/v1", tags=["v1"])
+
+#: A 24x24 frame with two segments, as the JSON request example (the multipart request sends the same PNGs).
+EXAMPLE_FRAME = {
+    "rgb": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYCAAAAADFHGIkAAAAE0lEQVQoz2O0YcEOmEbBKCAfAAByIgUYRiiqCQAAAABJRU5ErkJggg==",
+    "depth": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYEAAAAACVjL5nAAAAKklEQVQ4y2NkvcNAEmBiYBhsGljgrBkM//HC8kHrh1ENoxqopYFxGORpANHuEfOLZy8EAAAAAElFTkSuQmCC",
+    "segments": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYCAAAAADFHGIkAAAAHElEQVQoz2NgoD1ghBNI9D8gZsKlY1SClhL0AAAGqgEgVh9jqgAAAABJRU5ErkJggg==",
+    "options": {"fx": 525.0, "fy": 525.0, "cx": 11.5, "cy": 11.5, "depth_scale": 1000, "objects": [[1, 2]], "top_k": 2},
+}  # fmt: skip
+
+_PERCEPTION_EXAMPLE = {
+    "model": {"name": "part-perception", "version": "1.0.0"},
+    "objects": [
+        {
+            "segment_ids": [1, 2],
+            "object_class": {"label": "chair", "probability": 0.81, "votes": {"chair": 0.81, "lamp": 0.05}},
+            "rotation": {"degrees": 125.0, "bin": 12, "bin_width_degrees": 10.0, "probability": 0.42},
+            "parts": [
+                {
+                    "segment_id": 1, "pixels": 128, "status": "classified", "reason": None,
+                    "label": "chair.back", "probability": 0.77, "reduced_label": "back", "reduced_probability": 0.8,
+                    "top_k": [{"label": "chair.back", "probability": 0.77}, {"label": "chair.seat", "probability": 0.1}],
+                    "weight": 8.71,
+                },
+                {
+                    "segment_id": 2, "pixels": 9, "status": "too_small", "reason": "segment has 9 pixels, fewer than 16",
+                    "label": None, "probability": None, "reduced_label": None, "reduced_probability": None,
+                    "top_k": [], "weight": 0.0,
+                },
+            ],
+        }
+    ],
+    "unassigned_segment_ids": [],
+    "timings_ms": {"receive": 0.4, "decode": 0.9, "preprocess": 4.1, "queue": 0.3, "model": 2.3, "postprocess": 0.4,
+                   "total": 8.6},
+}  # fmt: skip
+
+_MULTIPART_SCHEMA = {
+    "type": "object",
+    "required": ["rgb", "depth", "segments"],
+    "properties": {
+        "rgb": {"type": "string", "format": "binary", "description": "8-bit PNG or JPEG, 1 or 3 channels."},
+        "depth": {
+            "type": "string",
+            "format": "binary",
+            "description": "Single-channel 16-bit PNG, `depth_scale` units per metre, 0 = no reading.",
+        },
+        "segments": {
+            "type": "string",
+            "format": "binary",
+            "description": "Single-channel 8- or 16-bit PNG, the size of `depth`: 0 = no object, k > 0 = segment k.",
+        },
+        "options": {
+            "type": "string",
+            "description": "JSON of `PerceiveOptions` (intrinsics, depth_scale, objects, top_k).",
+            "examples": ['{"fx": 525, "fy": 525, "cx": 319.5, "cy": 239.5, "depth_scale": 1000, "top_k": 3}'],
+        },
+    },
+}
+
+#: The request body: both media types, for clients that can and cannot send multipart.
+PERCEIVE_REQUEST_BODY = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "multipart/form-data": {
+                "schema": _MULTIPART_SCHEMA,
+                "encoding": {
+                    "rgb": {"contentType": "image/png, image/jpeg"},
+                    "depth": {"contentType": "image/png"},
+                    "segments": {"contentType": "image/png"},
+                },
+            },
+            "application/json": {
+                "schema": {"$ref": "#/components/schemas/PerceiveJSONRequest"},
+                "examples": {"two-segments": {"summary": "A 24x24 frame with two segments", "value": EXAMPLE_FRAME}},
+            },
+        },
+    }
+}
+
+#: Smallest image side, pixels.
+MIN_IMAGE_SIDE = 3
+#: Most parts a perceive form may have (it needs 4).
+_MAX_FORM_FIELDS = 8
+
+
+def _prepare(perceiver: Perceiver, parsed: PerceiveInput, max_pixels: int) -> tuple[Prepared, float]:
+    """Decode the images and preprocess the frame (runs in the thread pool); returns (prepared, decode ms)."""
+    t0 = time.perf_counter()
+    intensity = decode_intensity(parsed.rgb, max_pixels)
+    depth = decode_depth(parsed.depth, max_pixels)
+    segments = decode_segments(parsed.segments, max_pixels)
+    decode_ms = (time.perf_counter() - t0) * 1000
+    if min(depth.shape) < MIN_IMAGE_SIDE:  # normal estimation needs a 3x3 neighbourhood
+        raise ApiError(422, "depth", f"must be at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels, got {depth.shape[::-1]}")
+    options = parsed.options
+    frame = Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale)
+    prepared = perceiver.preprocess(frame, options.objects)
+    if not np.isfinite(prepared.inputs).all():
+        raise ApiError(422, "options", "depth_scale and intrinsics give non-finite network inputs for this frame")
+    return prepared, decode_ms
+
+
+async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
+    media = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if media == "multipart/form-data":
+        limit = state.settings.max_body_bytes
+        async with request.form(max_files=_MAX_FORM_FIELDS, max_fields=_MAX_FORM_FIELDS, max_part_size=limit) as form:
+            return await parse_multipart(form)
+    if media == "application/json":
+        body = await request.body()
+        return await asyncio.get_running_loop().run_in_executor(state.executor, parse_json, body)
+    raise ApiError(415, "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}")
+
+
+@router.post(
+    "/perceive",
+    response_model=PerceptionResponse,
+    summary="Recognise the objects of one RGB-D frame through their parts",
+    description=(
+        "Send the frame as `multipart/form-data` (image files) or as `application/json` (base64 images). "
+        "Every segment of the mask gets an answer: classified parts carry labels, too small segments and "
+        "segments without depth carry a `reason`. Errors name the field at fault."
+    ),
+    openapi_extra=PERCEIVE_REQUEST_BODY,
+    responses={
+        200: {"content": {"application/json": {"example": _PERCEPTION_EXAMPLE}}},
+        **ERROR_RESPONSES,
+        503: {
+            "description": "The model is not loaded yet.",
+            "content": {"application/json": {"example": error_example(None, "the model is still loading")}},
+        },
+    },
+)
+async def perceive(request: Request) -> PerceptionResponse:
+    t0 = time.perf_counter()
+    state = get_state(request)
+    perceiver = state.require_ready()
+    parsed = await _read_request(request, state)
+    receive_ms = (time.perf_counter() - t0) * 1000
+    loop = asyncio.get_running_loop()
+    prepared, decode_ms = await loop.run_in_executor(
+        state.executor, _prepare, perceiver, parsed, state.settings.max_pixels
+    )
+    batch = await state.batcher.submit(prepared.inputs)
+    if not all(np.isfinite(v).all() for v in batch.outputs.values()):
+        raise ApiError(422, "options", "the frame's values are outside the model's numeric range")
+    prepared.timings_ms.update(receive=receive_ms, decode=decode_ms, queue=batch.queue_ms, model=batch.model_ms)
+    response = perceiver.postprocess(prepared, batch.outputs, parsed.options.top_k)
+    response.timings_ms["total"] = (time.perf_counter() - t0) * 1000
+    for stage in ("decode", "preprocess", "queue", "model", "postprocess"):
+        state.metrics.stage_latency.labels(stage=stage).observe(response.timings_ms[stage] / 1000)
+    state.metrics.parts_per_request.observe(sum(len(parts) for _, parts in prepared.objects))
+    return response
+
+
+@router.get(
+    "/model",
+    response_model=ModelDescription,
+    summary="The served model: labels, inputs, outputs, version and metadata",
+    responses={
+        200: {
+            "content": {
+                "application/json": {
+                    "example": {
+                        "name": "part-perception",
+                        "version": "1.0.0",
+                        "platform": "onnx",
+                        "channels": ["mask", "intensity", "depth", "normal_x", "normal_y", "normal_z"],
+                        "inputs": [{"name": "input", "datatype": "FP32", "shape": [-1, 6, 96, 96]}],
+                        "outputs": [{"name": "full_part", "datatype": "FP32", "shape": [-1, 28]}],
+                        "labels": {"classes": ["chair"], "full_parts": ["chair.leg"], "reduced_parts": ["leg"]},
+                        "rotation": {"mode": "binned", "bins": 36, "bin_width_degrees": 10.0},
+                        "metadata": {"mean": [0.5], "scale": [1.0], "data_hash": "3f2a", "created": "", "command": ""},
+                    }
+                }
+            }
+        },
+        503: {"description": "The model is not loaded yet."},
+    },
+)
+async def model(request: Request) -> ModelDescription:
+    perceiver = get_state(request).require_ready()
+    return describe_model(perceiver.model)

@@ -1,0 +1,77 @@
+"""What one app instance holds while it serves: settings, metrics, the loaded model and its batcher."""
+
+from __future__ import annotations
+
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+from fastapi import Request
+
+from service.api.batching import MicroBatcher
+from service.api.errors import ApiError
+from service.api.metrics import Metrics
+from service.api.settings import Settings
+from service.model import PartModel
+from service.pipeline import Perceiver
+
+
+@dataclass
+class ServiceState:
+    """``status``: ``"loading"`` until the model is loaded, then ``"ready"`` (or ``"failed"`` with ``error``)."""
+
+    settings: Settings
+    metrics: Metrics = field(default_factory=Metrics)
+    status: str = "loading"
+    error: str | None = None
+    perceiver: Perceiver | None = None
+    _batcher: MicroBatcher | None = None
+    _executor: ThreadPoolExecutor | None = None
+
+    def set_model(self, model: PartModel) -> None:
+        self.perceiver = Perceiver(model)
+        self.status = "ready"
+
+    @property
+    def executor(self) -> ThreadPoolExecutor:
+        """The decode/preprocess thread pool (made on first use, again after :meth:`close`)."""
+        if self._executor is None:
+            self._executor = ThreadPoolExecutor(self.settings.preprocess_pool_size, thread_name_prefix="part-prep")
+        return self._executor
+
+    @property
+    def batcher(self) -> MicroBatcher:
+        """The model's micro-batcher (made on first use, again after :meth:`close`)."""
+        if self._batcher is None:
+            self._batcher = MicroBatcher(
+                self.require_ready().model.predict,
+                max_batch=self.settings.max_batch,
+                max_delay_ms=self.settings.max_delay_ms,
+                on_batch=self.metrics.observe_batch,
+            )
+        return self._batcher
+
+    def set_failed(self, error: str) -> None:
+        self.status, self.error = "failed", error
+
+    @property
+    def model(self) -> PartModel | None:
+        return self.perceiver.model if self.perceiver is not None else None
+
+    def require_ready(self) -> Perceiver:
+        """The perceiver, or a 503 while the model loads (or when it failed to load)."""
+        if self.perceiver is None:
+            message = "the model is still loading" if self.status == "loading" else f"no model: {self.error}"
+            raise ApiError(503, None, message)
+        return self.perceiver
+
+    def close(self) -> None:
+        """Finish queued batches, then stop the threads (blocking)."""
+        batcher, executor, self._batcher, self._executor = self._batcher, self._executor, None, None
+        if batcher is not None:
+            batcher.close(timeout=self.settings.shutdown_timeout_s)
+        if executor is not None:
+            executor.shutdown(wait=True)
+
+
+def get_state(request: Request) -> ServiceState:
+    return request.app.state.service

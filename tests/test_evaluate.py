@@ -1,0 +1,101 @@
+"""Evaluation: metrics on known outputs, the split report of an exported model, frames through the pipeline."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from service.labels import CLASSES, FULL_TO_CLASS
+from tests.conftest import SAMPLE_FRAMES
+from tests.test_train import TINY, write_synthetic_shards
+from training.evaluate import (
+    classification_summary,
+    confusion_matrix,
+    evaluate_frames,
+    evaluate_split,
+    rotation_summary,
+    split_metrics,
+)
+from training.export import export_onnx
+from training.parts_data import PartsDataset
+from training.train import TrainConfig, train
+
+BINNED = {"mode": "binned", "bins": 36, "bin_width_degrees": 10.0}
+
+
+@pytest.fixture(scope="module")
+def synthetic_data(tmp_path_factory):
+    return write_synthetic_shards(tmp_path_factory.mktemp("data"))
+
+
+def test_classification_summary_of_a_known_matrix():
+    cm = confusion_matrix(np.array([0, 0, 0, 1, 1, 2]), np.array([0, 0, 1, 1, 1, 1]), 3)
+    assert cm.tolist() == [[2, 1, 0], [0, 2, 0], [0, 1, 0]]
+    s = classification_summary(cm, ["a", "b", "c"])
+    assert s["accuracy"] == pytest.approx(4 / 6)
+    assert s["per_class"]["a"] == {"precision": 1.0, "recall": pytest.approx(2 / 3), "f1": 0.8, "support": 3}
+    assert s["per_class"]["b"]["precision"] == pytest.approx(0.5) and s["per_class"]["b"]["recall"] == 1.0
+    assert s["per_class"]["c"] == {"precision": None, "recall": 0.0, "f1": None, "support": 1}
+
+
+def test_rotation_summary_and_curve():
+    s = rotation_summary(np.array([0.0, 5.0, 20.0, 90.0]), curve_step=10)
+    assert s["auc"] == pytest.approx(1 - 28.75 / 180)
+    assert (s["share_under_10"], s["share_under_25"]) == (0.5, 0.75)
+    assert s["curve"]["degrees"][:3] == [0.0, 10.0, 20.0]
+    assert s["curve"]["fraction"][:3] == [0.25, 0.5, 0.75] and s["curve"]["fraction"][-1] == 1.0
+
+
+def test_perfect_outputs_score_perfectly(synthetic_data):
+    ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
+    t = ds.targets
+    outputs = {
+        "full_part": np.eye(28, dtype=np.float32)[t["full_part"]],
+        "object_class": np.eye(8, dtype=np.float32)[t["object_class"]],
+        "rotation": np.eye(36, dtype=np.float32)[t["rotation_bin"]],
+    }
+    r = split_metrics(outputs, ds, BINNED)
+    for key in ("full_part", "object_class", "object_class_vote", "full_part_as_class", "full_part_as_reduced"):
+        assert r[key]["accuracy"] == 1.0, key
+    assert "reduced_part" not in r
+    # decoding a bin gives its centre: errors are at most half a bin
+    assert r["rotation"]["parts"]["mean_error_degrees"] <= 5.0 and r["rotation"]["parts"]["share_under_10"] == 1.0
+    assert r["objects"] == len(np.unique(ds.scene))
+
+
+def test_part_vote_follows_the_parts(synthetic_data):
+    ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
+    wrong_class = (np.asarray(FULL_TO_CLASS)[ds.targets["full_part"]] + 1) % len(CLASSES)
+    # every part says "the first full part of the next class": the vote must pick the next class
+    first_part = {c: FULL_TO_CLASS.index(c) for c in range(len(CLASSES))}
+    full = np.eye(28, dtype=np.float32)[[first_part[c] for c in wrong_class]]
+    r = split_metrics({"full_part": full}, ds, BINNED)
+    assert r["object_class_vote"]["accuracy"] == 0.0
+    cm = np.asarray(r["object_class_vote"]["confusion"]["matrix"])
+    assert all(cm[i, (i + 1) % 8] == cm[i].sum() for i in range(8))
+
+
+def test_evaluate_an_exported_model(synthetic_data, tmp_path):
+    train(TrainConfig(data=str(synthetic_data), out=str(tmp_path / "run"), epochs=1, **TINY))
+    model = tmp_path / "model.onnx"
+    export_onnx(tmp_path / "run" / "ckpt.pt", model, name="eval-test", version="0")
+    results = evaluate_split(model, synthetic_data, "test", tmp_path / "eval")
+    files = {p.name for p in (tmp_path / "eval").iterdir()}
+    assert {"results.json", "report.md", "rotation_curve.png", "confusion_full_part.png"} <= files
+    assert {"confusion_object_class_vote.png", "confusion_reduced_part.png", "confusion_object_class.png"} <= files
+    saved = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert saved["full_part"]["accuracy"] == results["full_part"]["accuracy"]
+    assert np.asarray(saved["full_part"]["confusion"]["matrix"]).sum() == results["parts"]
+    assert set(saved["rotation"]["per_class"]) == set(CLASSES)
+    assert "Object class by part vote" in (tmp_path / "eval" / "report.md").read_text()
+
+
+@pytest.mark.skipif(not SAMPLE_FRAMES.is_dir(), reason="shared sample frames not present")
+def test_evaluate_frames_through_the_pipeline(tiny_model_path, tmp_path):
+    report = evaluate_frames(tiny_model_path, SAMPLE_FRAMES, tmp_path)
+    assert report["frames"] == len(report["names"]) >= 1
+    assert report["object_class"]["count"] == report["frames"]
+    assert report["full_part"]["count"] + report["full_part"]["unclassified"] > 0
+    assert (tmp_path / "frames.md").is_file() and (tmp_path / "frames_confusion_full_part.png").is_file()

@@ -1,0 +1,83 @@
+"""``part-serve`` as a real process on a free TCP port: serving, JSON logs, graceful shutdown on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import httpx
+import pytest
+
+from tests.api_fixtures import encode_frame, multipart, synthetic_frame
+from tests.conftest import REPO
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def server(tiny_model_path):
+    """``part-serve`` with a long batching delay, so a request stays in flight long enough to signal."""
+    port = _free_port()
+    env = os.environ | {"PART_MAX_DELAY_MS": "800", "PART_LOG_LEVEL": "info"}
+    cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(tiny_model_path), "--threads", "1"]
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        try:
+            if httpx.get(f"{url}/v1/health/ready", timeout=1).status_code == 200:
+                break
+        except httpx.TransportError:
+            pass
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.1)
+    else:
+        proc.kill()
+        pytest.fail("part-serve did not become ready")
+    yield proc, url
+    if proc.poll() is None:
+        proc.kill()
+        proc.wait(10)
+
+
+def test_serves_over_tcp_and_shuts_down_gracefully(server):
+    proc, url = server
+    files = encode_frame(synthetic_frame())
+    response = httpx.post(f"{url}/v1/perceive", **multipart(files), headers={"X-Request-ID": "tcp-1"}, timeout=10)
+    assert response.status_code == 200 and response.headers["x-request-id"] == "tcp-1"
+    assert len(response.json()["objects"][0]["parts"]) == 4
+    assert httpx.get(f"{url}/v2/models/tiny-fixture", timeout=5).json()["platform"] == "onnx"
+
+    in_flight: dict = {}
+
+    def send():
+        in_flight["response"] = httpx.post(f"{url}/v1/perceive", **multipart(files), timeout=20)
+
+    thread = threading.Thread(target=send)
+    thread.start()
+    time.sleep(0.3)  # the request waits in the batcher (800 ms delay)
+    proc.send_signal(signal.SIGTERM)
+    thread.join(20)
+    assert in_flight["response"].status_code == 200, "the in-flight request must finish"
+    # uvicorn re-raises the signal it caught once the graceful shutdown is done.
+    assert proc.wait(20) in (0, -signal.SIGTERM)
+    logs = [json.loads(line) for line in proc.stderr.read().splitlines() if line.startswith("{")]
+    requests = [entry for entry in logs if entry["message"] == "request" and entry["path"] == "/v1/perceive"]
+    assert requests[0]["request_id"] == "tcp-1" and requests[0]["status"] == 200
+    assert any(entry["message"] == "shut down" for entry in logs)
+
+
+def test_refuses_a_missing_model(tmp_path):
+    cmd = [sys.executable, "-m", "service.cli", "--model", str(tmp_path / "none.onnx")]
+    result = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert result.returncode != 0 and "model file not found" in result.stderr

@@ -1,0 +1,369 @@
+"""Evaluate an exported ONNX model through the runtime path (``service.model.PartModel``).
+
+Two evaluations, each written as ``results.json``, ``report.md`` and PNG figures into an output folder:
+
+- :func:`evaluate_split`: every part of a dataset split (default ``test``: instances never seen in
+  training), inputs built by ``part_inputs`` and normalised with the model's own statistics. Per head:
+  accuracy, per-class precision/recall/F1, confusion matrix (the paper's figures 6-8); rotation: errors
+  ``e = min(|a - b|, 360 - |a - b|)`` degrees, AUC accuracy ``1 - mean(e) / 180``, shares under 10 and 25
+  degrees and the fraction-under-error curve (figure 5), overall and per class; the object class voted
+  by each object's parts (``service.fusion.vote_object_class``, figure 8) and the object's fused rotation.
+- :func:`evaluate_frames`: frames in the plain layout with ``NAME.truth.json`` through
+  ``service.pipeline.Perceiver`` (normals, crops, model, vote), scored by ``service.accuracy``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+from service.accuracy import accuracy_report
+from service.frames import decode_frame, list_frames, load_request, load_truth
+from service.fusion import (
+    angular_error,
+    circular_mean_degrees,
+    fuse_rotation_bins,
+    part_weights,
+    vote_object_class,
+)
+from service.labels import CLASSES, FULL_PARTS, FULL_TO_CLASS, FULL_TO_REDUCED, REDUCED_PARTS
+from service.model import PartModel
+from service.pipeline import Perceiver
+from training.parts_data import PartsDataset
+
+#: Rotation error thresholds (degrees) whose share is reported, as in the paper.
+ROTATION_THRESHOLDS = (10, 25)
+_LABELS = {"object_class": CLASSES, "full_part": FULL_PARTS, "reduced_part": REDUCED_PARTS}
+_TITLES = {
+    "object_class": "Object class (object-class head)",
+    "full_part": "Full parts",
+    "reduced_part": "Reduced parts",
+    "object_class_vote": "Object class by part vote",
+    "full_part_as_reduced": "Reduced parts (from the full-part head)",
+    "full_part_as_class": "Object class of each part (from the full-part head)",
+}
+
+
+# --------------------------------------------------------------------------- metrics
+
+
+def confusion_matrix(truth: np.ndarray, predicted: np.ndarray, n: int) -> np.ndarray:
+    """(n, n) counts, rows = truth, columns = prediction."""
+    cm = np.zeros((n, n), dtype=np.int64)
+    np.add.at(cm, (np.asarray(truth, np.int64), np.asarray(predicted, np.int64)), 1)
+    return cm
+
+
+def _ratio(a: np.ndarray, b: np.ndarray) -> list[float | None]:
+    return [float(x / y) if y > 0 else None for x, y in zip(a, b, strict=True)]
+
+
+def classification_summary(cm: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
+    """Accuracy and per-class precision, recall, F1 and support of a confusion matrix (None where undefined)."""
+    tp = np.diag(cm).astype(np.float64)
+    precision = _ratio(tp, cm.sum(axis=0))
+    recall = _ratio(tp, cm.sum(axis=1))
+    per_class = {}
+    for i, label in enumerate(labels):
+        p, r = precision[i], recall[i]
+        f1 = 2 * p * r / (p + r) if p is not None and r is not None and p + r > 0 else None
+        per_class[label] = {"precision": p, "recall": r, "f1": f1, "support": int(cm[i].sum())}
+    total = int(cm.sum())
+    return {
+        "count": total,
+        "accuracy": float(tp.sum() / total) if total else None,
+        "per_class": per_class,
+        "confusion": {"labels": list(labels), "matrix": cm.tolist()},
+    }
+
+
+def rotation_summary(errors: np.ndarray, curve_step: float = 1.0) -> dict[str, Any]:
+    """AUC accuracy ``1 - mean(e) / 180``, mean/median error, shares under the thresholds and the curve.
+
+    ``curve``: ``{"degrees": [0, step, ..., 180], "fraction": [share of errors <= d]}``.
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    if e.size == 0:
+        return {"count": 0}
+    degrees = np.arange(0.0, 180.0 + curve_step / 2, curve_step)
+    fraction = np.searchsorted(np.sort(e), degrees, side="right") / e.size
+    out = {
+        "count": int(e.size),
+        "auc": float(1.0 - e.mean() / 180.0),
+        "mean_error_degrees": float(e.mean()),
+        "median_error_degrees": float(np.median(e)),
+    }
+    out |= {f"share_under_{t}": float((e < t).mean()) for t in ROTATION_THRESHOLDS}
+    return out | {"curve": {"degrees": degrees.tolist(), "fraction": fraction.tolist()}}
+
+
+def decode_rotation(values: np.ndarray, rotation: dict) -> np.ndarray:
+    """Degrees per part from the model's rotation output: regression values as they are, binned outputs
+    through ``service.fusion.fuse_rotation_bins`` for each part alone (the service's decoding)."""
+    if rotation["mode"] == "regression":
+        return values[:, 0].astype(np.float64) % 360.0
+    return np.array([fuse_rotation_bins(row[None], np.ones(1))[0] for row in values])
+
+
+# --------------------------------------------------------------------------- split evaluation
+
+
+def predict_split(model: PartModel, ds: PartsDataset, batch_size: int = 512) -> dict[str, np.ndarray]:
+    """Model outputs for every part of ``ds`` (inputs normalised with the model's statistics)."""
+    outputs: dict[str, list[np.ndarray]] = {h: [] for h in model.metadata.heads}
+    for start in range(0, len(ds), batch_size):
+        batch = model.predict(ds.inputs(np.arange(start, min(start + batch_size, len(ds)))))
+        for head, values in batch.items():
+            outputs[head].append(values)
+    return {h: np.concatenate(v) for h, v in outputs.items()}
+
+
+def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: dict) -> dict[str, Any]:
+    """All split measures (see the module docstring) from the model's outputs for ``ds``'s parts."""
+    t = ds.targets
+    results: dict[str, Any] = {"parts": len(ds)}
+    for head, labels in _LABELS.items():
+        if head in outputs:
+            cm = confusion_matrix(t[head], outputs[head].argmax(1), len(labels))
+            results[head] = classification_summary(cm, labels)
+    full_pred = outputs["full_part"].argmax(1)
+    derived = {
+        "full_part_as_reduced": (np.asarray(FULL_TO_REDUCED), "reduced_part", REDUCED_PARTS),
+        "full_part_as_class": (np.asarray(FULL_TO_CLASS), "object_class", CLASSES),
+    }
+    for key, (mapping, target, labels) in derived.items():
+        results[key] = classification_summary(confusion_matrix(t[target], mapping[full_pred], len(labels)), labels)
+
+    # objects: the part vote for the class (figure 8) and the fused rotation
+    scenes, first = np.unique(ds.scene, return_index=True)
+    order = np.argsort(ds.scene, kind="stable")
+    groups = np.split(order, np.searchsorted(ds.scene[order], scenes)[1:])
+    voted, fused = np.empty(len(scenes), np.int64), np.empty(len(scenes))
+    for k, rows in enumerate(groups):
+        weights = part_weights(ds.pixels[rows], outputs["full_part"][rows])
+        voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights)))
+        if "rotation" in outputs:
+            values = outputs["rotation"][rows]
+            if rotation["mode"] == "regression":
+                fused[k] = circular_mean_degrees(values[:, 0], weights)
+            else:
+                fused[k] = fuse_rotation_bins(values, weights)[0]
+    object_class = t["object_class"][first]
+    results["objects"] = len(scenes)
+    results["object_class_vote"] = classification_summary(
+        confusion_matrix(object_class, voted, len(CLASSES)), CLASSES
+    )
+
+    if "rotation" in outputs:
+        part_err = angular_error(decode_rotation(outputs["rotation"], rotation), t["rotation"])
+        obj_err = angular_error(fused, t["rotation"][first])
+        results["rotation"] = {
+            "mode": rotation["mode"],
+            "parts": rotation_summary(part_err),
+            "objects": rotation_summary(obj_err),
+            "per_class": {
+                c: rotation_summary(part_err[t["object_class"] == i]) for i, c in enumerate(CLASSES)
+            },
+        }
+    return results
+
+
+def evaluate_split(
+    model_path: str | Path,
+    data_dir: str | Path,
+    split: str = "test",
+    out_dir: str | Path | None = None,
+    batch_size: int = 512,
+    threads: int = 0,
+) -> dict[str, Any]:
+    """Evaluate ``model_path`` on every part of ``split``; write the report into ``out_dir`` if given."""
+    model = PartModel(model_path, intra_op_threads=threads)
+    meta = model.metadata
+    bins = int(meta.rotation.get("bins", 36))
+    ds = PartsDataset.from_dir(data_dir, split, meta.channels, mean=meta.mean, scale=meta.scale, rotation_bins=bins)
+    if len(ds) == 0:
+        raise ValueError(f"{data_dir}: split {split!r} has no parts")
+    t0 = time.perf_counter()
+    outputs = predict_split(model, ds, batch_size)
+    seconds = time.perf_counter() - t0
+    results = {
+        "model": {"path": str(model_path), "name": meta.name, "version": meta.version, "data_hash": meta.data_hash},
+        "data": {"dir": str(data_dir), "split": split},
+        "samples_per_s": len(ds) / seconds,
+    } | split_metrics(outputs, ds, meta.rotation)
+    if out_dir is not None:
+        write_split_report(results, Path(out_dir))
+    return results
+
+
+# --------------------------------------------------------------------------- frame evaluation
+
+
+def evaluate_frames(model_path: str | Path, frames_dir: str | Path, out_dir: str | Path | None = None) -> dict:
+    """Run every frame of ``frames_dir`` that has a ``NAME.truth.json`` through ``service.pipeline`` and score it."""
+    perceiver = Perceiver(PartModel(model_path))
+    pairs, names = [], []
+    for files in list_frames(frames_dir):
+        truth = load_truth(files)
+        if truth is None:
+            continue
+        request = load_request(files)
+        response = perceiver.perceive(decode_frame(request), request.options.get("objects"))
+        pairs.append((truth, response))
+        names.append(files.name)
+    if not pairs:
+        raise ValueError(f"{frames_dir}: no frames with a NAME.truth.json")
+    report = accuracy_report(pairs)
+    report["names"] = names
+    report["model"] = {"path": str(model_path), "name": perceiver.meta.name, "version": perceiver.meta.version}
+    if out_dir is not None:
+        write_frames_report(report, Path(out_dir))
+    return report
+
+
+# --------------------------------------------------------------------------- figures and reports
+
+
+def plot_confusion(confusion: dict, title: str, path: Path) -> None:
+    """Row-normalised confusion matrix (truth rows, predicted columns) with counts, like figures 6-8."""
+    labels = confusion["labels"]
+    cm = np.asarray(confusion["matrix"], dtype=np.float64).reshape(len(labels), len(labels))
+    share = cm / np.maximum(cm.sum(axis=1, keepdims=True), 1)
+    n = len(labels)
+    size = 4 + 0.32 * n
+    fig = Figure(figsize=(size + 1.5, size))
+    ax = fig.subplots()
+    image = ax.imshow(share, cmap="Blues", vmin=0, vmax=1)
+    ax.set_xticks(range(n), labels, rotation=90, fontsize=8 if n > 16 else 10)
+    ax.set_yticks(range(n), labels, fontsize=8 if n > 16 else 10)
+    ax.set_xlabel("predicted")
+    ax.set_ylabel("truth")
+    for i, j in zip(*np.nonzero(cm), strict=True):
+        ax.text(j, i, f"{share[i, j]:.2f}", ha="center", va="center", fontsize=5 if n > 16 else 8,
+                color="white" if share[i, j] > 0.5 else "black")  # fmt: skip
+    accuracy = np.trace(cm) / cm.sum() if cm.sum() else float("nan")
+    ax.set_title(f"{title}: accuracy {accuracy:.1%} (n = {int(cm.sum())})")
+    fig.colorbar(image, ax=ax, fraction=0.046, pad=0.04, label="share of the truth row")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def plot_rotation_curves(rotation: dict, path: Path) -> None:
+    """Fraction of samples with error below x degrees, overall and per class (figure 5)."""
+    fig = Figure(figsize=(7, 5))
+    ax = fig.subplots()
+    for key, style in (("parts", "k-"), ("objects", "k--")):
+        curve = rotation[key].get("curve")
+        if curve:
+            ax.plot(curve["degrees"], curve["fraction"], style, lw=2.5,
+                    label=f"all {key} (AUC {rotation[key]['auc']:.3f})")  # fmt: skip
+    for name, summary in rotation["per_class"].items():
+        if summary.get("curve"):
+            ax.plot(summary["curve"]["degrees"], summary["curve"]["fraction"], lw=1,
+                    label=f"{name} (AUC {summary['auc']:.3f})")  # fmt: skip
+    for t in ROTATION_THRESHOLDS:
+        ax.axvline(t, color="grey", lw=0.5, ls=":")
+    ax.set_xlim(0, 180)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("rotation error e (degrees)")
+    ax.set_ylabel("fraction of samples with error below e")
+    ax.set_title(f"Rotation estimation ({rotation['mode']})")
+    ax.legend(fontsize=8, loc="lower right")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f} %"
+
+
+def _per_class_table(summary: dict) -> list[str]:
+    lines = ["| label | precision | recall | F1 | support |", "|---|---:|---:|---:|---:|"]
+    for label, m in summary["per_class"].items():
+        lines.append(f"| {label} | {_pct(m['precision'])} | {_pct(m['recall'])} | {_pct(m['f1'])} | {m['support']} |")
+    return lines
+
+
+def _rotation_lines(summary: dict, label: str) -> str:
+    if not summary.get("count"):
+        return f"| {label} | - | - | - | - | 0 |"
+    return (
+        f"| {label} | {summary['auc']:.3f} | {summary['mean_error_degrees']:.1f} | "
+        f"{_pct(summary['share_under_10'])} | {_pct(summary['share_under_25'])} | {summary['count']} |"
+    )
+
+
+def write_split_report(results: dict, out: Path) -> None:
+    """``results.json``, ``report.md``, ``confusion_*.png`` and ``rotation_curve.png`` into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "results.json").write_text(json.dumps(results, indent=1))
+    m, d = results["model"], results["data"]
+    lines = [
+        f"# Evaluation of {m['name']} {m['version']} on `{d['dir']}` split `{d['split']}`",
+        "",
+        f"{results['parts']} parts of {results['objects']} objects; {results['samples_per_s']:.0f} parts/s.",
+        "",
+        "| measure | accuracy | n |",
+        "|---|---:|---:|",
+    ]
+    keys = [k for k in _TITLES if k in results]
+    lines += [f"| {_TITLES[k]} | {_pct(results[k]['accuracy'])} | {results[k]['count']} |" for k in keys]
+    if "rotation" in results:
+        rot = results["rotation"]
+        lines += [
+            "",
+            f"## Rotation ({rot['mode']})",
+            "",
+            "| samples | AUC | mean error (deg) | e < 10 | e < 25 | n |",
+            "|---|---:|---:|---:|---:|---:|",
+            _rotation_lines(rot["parts"], "all parts"),
+            _rotation_lines(rot["objects"], "objects (fused)"),
+            *(_rotation_lines(s, c) for c, s in rot["per_class"].items()),
+            "",
+            "![rotation](rotation_curve.png)",
+        ]
+        plot_rotation_curves(rot, out / "rotation_curve.png")
+    for key in keys:
+        png = f"confusion_{key}.png"
+        plot_confusion(results[key]["confusion"], _TITLES[key], out / png)
+        lines += ["", f"## {_TITLES[key]}", "", f"![{key}]({png})", "", *_per_class_table(results[key])]
+    (out / "report.md").write_text("\n".join(lines) + "\n")
+
+
+def write_frames_report(report: dict, out: Path) -> None:
+    """``frames.json``, ``frames.md`` and ``frames_confusion_*.png`` into ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "frames.json").write_text(json.dumps(report, indent=1))
+    m = report["model"]
+    lines = [
+        f"# Frame evaluation of {m['name']} {m['version']} through service.pipeline",
+        "",
+        f"{report['frames']} frames: {', '.join(report['names'])}.",
+        "",
+        "| measure | accuracy | n |",
+        "|---|---:|---:|",
+        f"| full part | {_pct(report['full_part']['accuracy'])} | {report['full_part']['count']} |",
+        f"| reduced part | {_pct(report['reduced_part']['accuracy'])} | {report['reduced_part']['count']} |",
+        f"| object class (part vote) | {_pct(report['object_class']['accuracy'])} | {report['object_class']['count']} |",
+        "",
+        f"Unclassified parts: {report['full_part']['unclassified']}, missing: {report['full_part']['missing']}.",
+    ]
+    if report.get("rotation"):
+        r = report["rotation"]
+        lines += [
+            "",
+            f"Rotation: AUC {r['auc']:.3f}, mean error {r['mean_error_degrees']:.1f} deg, "
+            f"e < 10: {_pct(r['share_under_10'])}, e < 25: {_pct(r['share_under_25'])} (n = {r['count']}).",
+        ]
+    for key, confusion in report["confusion"].items():
+        png = f"frames_confusion_{key}.png"
+        plot_confusion(confusion, f"Frames: {key.replace('_', ' ')}", out / png)
+        lines += ["", f"![{key}]({png})"]
+    (out / "frames.md").write_text("\n".join(lines) + "\n")

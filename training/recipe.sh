@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# The whole recipe, from nothing to the shipped model: generate -> train -> export -> evaluate.
+#
+#   training/recipe.sh                      # defaults below, about 90 minutes on a 2-core CPU machine
+#   TRAIN_MIN=10 SCENES=2000 training/recipe.sh   # a quick smaller run
+#
+# Budget on the 2-core machine: generating 25,000 training scenes ~25 min, training stops gracefully
+# after TRAIN_MIN minutes (keeping the best validation epoch), export < 1 min, evaluation ~1-2 min.
+# Steps are skipped when their output exists (delete it to redo); RESUME=1 continues a stopped run.
+# For data-parallel training set NPROC (processes on this machine), e.g. NPROC=2 runs torchrun.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PY:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
+DATA=${DATA:-data/parts}
+RUN=${RUN:-runs/part-net}
+MODEL=${MODEL:-models/part-perception.onnx}
+NAME=${NAME:-part-perception}
+VERSION=${VERSION:-1.0.0}
+SCENES=${SCENES:-25000}
+SEED=${SEED:-0}
+TRAIN_MIN=${TRAIN_MIN:-45}
+EPOCHS=${EPOCHS:-30}
+LR=${LR:-1e-3}
+NPROC=${NPROC:-1}
+COSEG=${COSEG:-../shared/data/coseg-sample}
+SAMPLE_FRAMES=${SAMPLE_FRAMES:-../shared/data/sample-frames}
+
+step() { printf '\n== %s (%s)\n' "$1" "$(date +%H:%M:%S)"; }
+
+step "generate $SCENES training scenes into $DATA"
+if [ -f "$DATA/manifest.json" ]; then
+    echo "exists: $DATA/manifest.json"
+else
+    "$PY" -m training.cli generate --out "$DATA" --scenes "$SCENES" --seed "$SEED" --workers 2
+fi
+
+step "train into $RUN (at most $TRAIN_MIN min)"
+train_args=(train --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --lr "$LR" --seed "$SEED"
+            --time-limit-min "$TRAIN_MIN")
+if [ "${RESUME:-0}" = 1 ] && [ -f "$RUN/ckpt.pt" ]; then
+    train_args+=(--resume)
+fi
+if [ "${RESUME:-0}" != 1 ] && [ -f "$RUN/ckpt.pt" ]; then
+    echo "exists: $RUN/ckpt.pt (RESUME=1 to continue it)"
+elif [ "$NPROC" -gt 1 ]; then
+    "$PY" -m torch.distributed.run --standalone --nproc_per_node "$NPROC" -m training.cli "${train_args[@]}"
+else
+    "$PY" -m training.cli "${train_args[@]}"
+fi
+
+step "export $MODEL"
+"$PY" -m training.cli export --checkpoint "$RUN/ckpt.pt" --out "$MODEL" --name "$NAME" --version "$VERSION"
+
+step "evaluate on the test split (instances never seen in training)"
+"$PY" -m training.cli evaluate --model "$MODEL" --data "$DATA" --split test --out "$RUN/eval"
+
+if [ -d "$COSEG/shapes" ]; then
+    step "evaluate on frames of the real COSEG chairs"
+    [ -d "$RUN/coseg-frames" ] || "$PY" -m training.cli generate --coseg "$COSEG" --out "$RUN/coseg-frames" \
+        --scenes 40 --seed "$SEED" --no-progress
+    "$PY" -m training.cli evaluate --model "$MODEL" --frames "$RUN/coseg-frames" --out "$RUN/eval-coseg"
+fi
+if [ -d "$SAMPLE_FRAMES" ]; then
+    step "evaluate on the independently rendered sample frames"
+    "$PY" -m training.cli evaluate --model "$MODEL" --frames "$SAMPLE_FRAMES" --out "$RUN/eval-sample-frames"
+fi
+
+step "done: $MODEL; reports in $RUN/eval*/report.md and frames.md"
