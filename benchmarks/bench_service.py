@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import functools
 import os
 import socket
 import subprocess
@@ -58,8 +59,13 @@ def encode(arrays: dict[str, np.ndarray]) -> dict[str, bytes]:
 def model_time_ms(model_path: Path, arrays: dict[str, np.ndarray], repeats: int = 200) -> float:
     """Median onnxruntime time of one batched call on the frame's parts (single thread, as served)."""
     model = PartModel(model_path, intra_op_threads=1)
-    frame = Frame(cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2GRAY), arrays["depth"], arrays["segments"].astype(np.int32),
-                  Intrinsics(), 1000.0)  # fmt: skip
+    frame = Frame(
+        cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2GRAY),
+        arrays["depth"],
+        arrays["segments"].astype(np.int32),
+        Intrinsics(),
+        1000.0,
+    )
     inputs = Perceiver(model).preprocess(frame).inputs
     for _ in range(10):
         model.predict(inputs)
@@ -78,6 +84,10 @@ def rss_mb(pid: int, key: str = "VmRSS") -> float:
     return float("nan")
 
 
+def _sample_rss(samples: list[float], pid: int) -> None:
+    samples.append(rss_mb(pid))
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -85,8 +95,18 @@ def free_port() -> int:
 
 
 def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(model), "--log-level", "warning",
-           *extra]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "service.cli",
+        "--port",
+        str(port),
+        "--model",
+        str(model),
+        "--log-level",
+        "warning",
+        *extra,
+    ]
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
@@ -99,8 +119,14 @@ def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
     raise RuntimeError("server did not become ready")
 
 
-async def load(url: str, files: dict[str, bytes], concurrency: int, requests: int | None, duration: float | None,
-               on_tick=None) -> dict:  # fmt: skip
+async def load(
+    url: str,
+    files: dict[str, bytes],
+    concurrency: int,
+    requests: int | None,
+    duration: float | None,
+    on_tick=None,
+) -> dict:
     """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds)."""
     latencies, errors, sent = [], 0, 0
     payload = {k: (f"{k}.png", v, "image/png") for k, v in files.items()}
@@ -148,13 +174,23 @@ def run_levels(url: str, files: dict[str, bytes], levels: list[int], per_level: 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--model", type=Path, default=None, help="ONNX model (default: shipped, else fixture)")
-    parser.add_argument("--requests", type=int, default=200, help="requests per concurrency level (at least 10 x c)")
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--model", type=Path, default=None, help="ONNX model (default: shipped, else fixture)"
+    )
+    parser.add_argument(
+        "--requests", type=int, default=200, help="requests per concurrency level (at least 10 x c)"
+    )
     parser.add_argument("--levels", type=int, nargs="+", default=[1, 8, 32])
-    parser.add_argument("--duration", type=float, default=0, help="soak seconds at concurrency 8 (0 = no soak)")
+    parser.add_argument(
+        "--duration", type=float, default=0, help="soak seconds at concurrency 8 (0 = no soak)"
+    )
     parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
-    parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
+    parser.add_argument(
+        "--no-compare", action="store_true", help="skip the run with cross-request batching off"
+    )
     args = parser.parse_args()
 
     model = args.model or (SHIPPED if SHIPPED.is_file() else None)
@@ -168,7 +204,8 @@ def main() -> None:
     arrays = frame_arrays()
     files = encode(arrays)
     onnx_ms = model_time_ms(model, arrays)
-    print(f"frame: 640x480, 4 parts; onnxruntime alone (4 parts, 1 thread): {onnx_ms:.2f} ms; cpus: {os.cpu_count()}")
+    cpus = os.cpu_count()
+    print(f"frame: 640x480, 4 parts; onnxruntime alone (4 parts, 1 thread): {onnx_ms:.2f} ms; cpus: {cpus}")
 
     configs = [("batching on", args.server_args.split())]
     if not args.no_compare:
@@ -180,19 +217,25 @@ def main() -> None:
         try:
             results = run_levels(url, files, args.levels, args.requests)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
-            print(f"{'conc':>5} {'n':>6} {'err':>4} {'p50 ms':>8} {'p95 ms':>8} {'p99 ms':>8} {'frames/s':>9} {'p50/onnx':>9}")
+            header = ("conc", "n", "err", "p50 ms", "p95 ms", "p99 ms", "frames/s", "p50/onnx")
+            print(" ".join(f"{h:>{w}}" for h, w in zip(header, (5, 6, 4, 8, 8, 8, 9, 9), strict=True)))
             for c, r in results.items():
-                print(f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['p50']:>8.2f} {r['p95']:>8.2f} {r['p99']:>8.2f} "
-                      f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f}")  # fmt: skip
+                print(
+                    f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['p50']:>8.2f} {r['p95']:>8.2f} {r['p99']:>8.2f} "
+                    f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f}"
+                )
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
             if args.duration and label == "batching on":
-                samples = []
-                soak = asyncio.run(load(url, files, 8, None, args.duration, lambda: samples.append(rss_mb(proc.pid))))
+                samples: list[float] = []
+                tick = functools.partial(_sample_rss, samples, proc.pid)
+                soak = asyncio.run(load(url, files, 8, None, args.duration, tick))
                 settle = samples[max(1, len(samples) // 10)] if len(samples) > 1 else samples[0]
-                print(f"\nsoak {args.duration:.0f} s at concurrency 8: {soak['n']} requests, {soak['errors']} errors, "
-                      f"p50 {soak['p50']:.2f} ms, p99 {soak['p99']:.2f} ms, {soak['fps']:.1f} frames/s; RSS "
-                      f"{settle:.0f} MB after warm-up -> {samples[-1]:.0f} MB at the end "
-                      f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB")  # fmt: skip
+                print(
+                    f"\nsoak {args.duration:.0f} s at c=8: {soak['n']} requests, {soak['errors']} errors, "
+                    f"p50 {soak['p50']:.2f} ms, p99 {soak['p99']:.2f} ms, {soak['fps']:.1f} frames/s; RSS "
+                    f"{settle:.0f} MB after warm-up -> {samples[-1]:.0f} MB at the end "
+                    f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB"
+                )
         finally:
             proc.terminate()
             proc.wait(30)

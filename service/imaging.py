@@ -28,7 +28,7 @@ class ImageError(ValueError):
         self.message = message
 
 
-class ImageTooLarge(ImageError):
+class ImageTooLargeError(ImageError):
     """An image with more pixels than the configured limit."""
 
 
@@ -72,10 +72,12 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-def decode_image(data: bytes, field: str, max_pixels: int, formats: tuple[str, ...] = ("png", "jpeg")) -> np.ndarray:
+def decode_image(
+    data: bytes, field: str, max_pixels: int, formats: tuple[str, ...] = ("png", "jpeg")
+) -> np.ndarray:
     """Decode image bytes unchanged (bit depth and channels as stored, no EXIF rotation).
 
-    Raises :class:`ImageError` for empty, unsupported or undecodable data and :class:`ImageTooLarge`
+    Raises :class:`ImageError` for empty, unsupported or undecodable data and :class:`ImageTooLargeError`
     when width x height exceeds ``max_pixels``.
     """
     if not data:
@@ -89,7 +91,7 @@ def decode_image(data: bytes, field: str, max_pixels: int, formats: tuple[str, .
         raise ImageError(field, f"has an unreadable {fmt.upper()} header")
     width, height = size
     if width * height > max_pixels:
-        raise ImageTooLarge(field, f"has {width}x{height} pixels, more than the limit of {max_pixels}")
+        raise ImageTooLargeError(field, f"has {width}x{height} pixels, more than the limit of {max_pixels}")
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.size == 0:
         raise ImageError(field, f"cannot be decoded as {fmt.upper()}")

@@ -33,6 +33,8 @@ from service.schemas import (
 MIN_PIXELS = 16
 #: With depth-based inputs, segments whose share of pixels with a depth reading is below this are ``no_depth``.
 MIN_DEPTH_FRACTION = 0.2
+#: Smallest image side in pixels (normal estimation needs a 3x3 neighbourhood).
+MIN_IMAGE_SIDE = 3
 _DEPTH_CHANNELS = {"depth", "normal_x", "normal_y", "normal_z"}
 
 
@@ -86,6 +88,10 @@ def _check_frame(frame: Frame) -> None:
         raise FrameError("segments", f"size {frame.segments.shape[::-1]} differs from depth {frame.depth.shape[::-1]}")
     if frame.intensity.shape != frame.depth.shape:
         raise FrameError("rgb", f"size {frame.intensity.shape[::-1]} differs from depth {frame.depth.shape[::-1]}")
+    if min(frame.depth.shape) < MIN_IMAGE_SIDE:
+        raise FrameError(
+            "depth", f"must be at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels, got {frame.depth.shape[::-1]}"
+        )
     if not frame.depth_scale > 0:
         raise FrameError("options.depth_scale", "must be positive")
 
@@ -183,6 +189,8 @@ class Perceiver:
         c = len(self.meta.channels)
         raw = np.concatenate(raws) if raws else np.zeros((0, c, 96, 96), np.float32)
         inputs = normalise(raw, np.array(self.meta.mean), np.array(self.meta.scale))
+        if not np.isfinite(inputs).all():
+            raise FrameError("options", "depth_scale and intrinsics give non-finite network inputs for this frame")
         timings = {"preprocess": (time.perf_counter() - t0) * 1000}
         return Prepared(objects=prepared_objects, inputs=inputs, unassigned=unassigned, timings_ms=timings)
 

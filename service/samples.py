@@ -157,4 +157,4 @@ def normalise(raw: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarra
     """Zero-centre and scale raw inputs (N, C, S, S) with per-channel training statistics."""
     mean = np.asarray(mean, dtype=np.float32)[None, :, None, None]
     scale = np.asarray(scale, dtype=np.float32)[None, :, None, None]
-    return ((raw - mean) / scale).astype(np.float32)
+    return ((raw - mean) / scale).astype(np.float32, copy=False)

@@ -18,7 +18,16 @@ from service.api.routers.v1 import EXAMPLE_FRAME
 from service.api.settings import Settings
 from service.model import ModelError
 from service.pipeline import MIN_PIXELS, Perceiver
-from tests.api_fixtures import client, encode_frame, jpeg, multipart, png, sample_files, synthetic_frame, tiny_model
+from tests.api_fixtures import (
+    client,
+    encode_frame,
+    jpeg,
+    multipart,
+    png,
+    sample_files,
+    synthetic_frame,
+    tiny_model,
+)
 from tests.conftest import REPO, SAMPLE_NAMES, load_sample_frame
 
 __all__ = ["client", "tiny_model"]  # fixtures
@@ -35,10 +44,12 @@ def test_sample_frames_answer_every_segment(client, tiny_model, name):
     response = client.post("/v1/perceive", **multipart(files, options))
     assert response.status_code == 200, response.text
     body = response.json()
-    mask = cv2.imread(str(REPO.parent / "shared/data/sample-frames" / f"{name}.segments.png"), cv2.IMREAD_UNCHANGED)
+    mask = cv2.imread(
+        str(REPO.parent / "shared/data/sample-frames" / f"{name}.segments.png"), cv2.IMREAD_UNCHANGED
+    )
     present = sorted(int(i) for i in np.unique(mask) if i)
     assert sorted(_parts(body)) == present
-    assert STAGES <= set(body["timings_ms"])
+    assert set(body["timings_ms"]) >= STAGES
     assert body["model"] == {"name": "tiny-fixture", "version": "0.0.1"}
     # The HTTP answer is the pipeline's answer for the same decoded frame.
     frame, _ = load_sample_frame(name)
@@ -159,7 +170,9 @@ async def test_concurrent_requests_are_batched_and_kept_apart(tiny_model):
     transport = httpx.ASGITransport(app=app)
     async with httpx.AsyncClient(transport=transport, base_url="http://test") as http:
         alone = [(await http.post("/v1/perceive", **multipart(encode_frame(f)))).json() for f in frames]
-        together = await asyncio.gather(*(http.post("/v1/perceive", **multipart(encode_frame(f))) for f in frames))
+        together = await asyncio.gather(
+            *(http.post("/v1/perceive", **multipart(encode_frame(f))) for f in frames)
+        )
         metrics = (await http.get("/metrics")).text
     for single, response in zip(alone, together, strict=True):
         assert response.status_code == 200
@@ -171,7 +184,9 @@ async def test_concurrent_requests_are_batched_and_kept_apart(tiny_model):
 
 def test_committed_openapi_document_is_current():
     committed = json.loads((REPO / "openapi" / "openapi.json").read_text())
-    assert committed == openapi_document(), "regenerate with: python -m service.cli openapi openapi/openapi.json"
+    assert committed == openapi_document(), (
+        "regenerate with: python -m service.cli openapi openapi/openapi.json"
+    )
 
 
 def test_openapi_documents_both_media_types_and_examples():

@@ -1,4 +1,4 @@
-"""Bad requests to the v1 API: a 4xx JSON error naming the field, never a 500, and the worker keeps serving."""
+"""Bad requests to the v1 API: a 4xx JSON error naming the field, never a 500; the worker keeps serving."""
 
 from __future__ import annotations
 
@@ -49,14 +49,23 @@ def test_bad_images(client, field, data, contains):
 
 
 def test_sizes_that_differ(client):
-    _error(client.post("/v1/perceive", **multipart(FILES | {"rgb": png(FRAME["rgb"][:50])})), 422, "rgb", "differs")
+    _error(
+        client.post("/v1/perceive", **multipart(FILES | {"rgb": png(FRAME["rgb"][:50])})),
+        422,
+        "rgb",
+        "differs",
+    )
     smaller = png(FRAME["segments"][:, :70])
-    _error(client.post("/v1/perceive", **multipart(FILES | {"segments": smaller})), 422, "segments", "differs")
+    _error(
+        client.post("/v1/perceive", **multipart(FILES | {"segments": smaller})), 422, "segments", "differs"
+    )
 
 
 def test_empty_mask(client):
     empty = png(np.zeros_like(FRAME["segments"]))
-    _error(client.post("/v1/perceive", **multipart(FILES | {"segments": empty})), 422, "segments", "no segments")
+    _error(
+        client.post("/v1/perceive", **multipart(FILES | {"segments": empty})), 422, "segments", "no segments"
+    )
 
 
 @pytest.mark.parametrize(
@@ -81,7 +90,9 @@ def test_bad_options(client, options, field, contains):
 
 
 def test_tiny_depth_scale_gives_non_finite_inputs(client):
-    _error(client.post("/v1/perceive", **multipart(FILES, {"depth_scale": 1e-300})), 422, "options", "non-finite")
+    _error(
+        client.post("/v1/perceive", **multipart(FILES, {"depth_scale": 1e-300})), 422, "options", "non-finite"
+    )
 
 
 def test_image_sent_as_text_field_and_unknown_field(client):
@@ -94,7 +105,11 @@ def test_image_sent_as_text_field_and_unknown_field(client):
 
 def test_json_body_errors(client):
     good = {k: base64.b64encode(v).decode() for k, v in FILES.items()}
-    _error(client.post("/v1/perceive", content=b"{oops", headers={"content-type": "application/json"}), 400, "body")
+    _error(
+        client.post("/v1/perceive", content=b"{oops", headers={"content-type": "application/json"}),
+        400,
+        "body",
+    )
     _error(client.post("/v1/perceive", json={"rgb": good["rgb"]}), 422, "depth", "required")
     _error(client.post("/v1/perceive", json=good | {"depth": "%%%not-base64"}), 422, "depth", "base64")
     _error(client.post("/v1/perceive", json=good | {"extra": 1}), 422, "extra", "extra")
@@ -156,4 +171,4 @@ def test_errors_do_not_leak_into_the_next_request(client):
     client.post("/v1/perceive", **multipart(FILES, {"objects": [[5]]}))
     again = client.post("/v1/perceive", **multipart(FILES)).json()
     assert again["objects"] == ok["objects"]
-    assert json.dumps(again).count("segment_id\"") == 2
+    assert json.dumps(again).count('segment_id"') == 2

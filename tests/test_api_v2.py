@@ -46,9 +46,7 @@ def test_infer_selected_outputs(client):
     assert [o["name"] for o in body["outputs"]] == ["rotation"] and body["outputs"][0]["shape"] == [1, 36]
 
 
-@pytest.mark.parametrize(
-    "path", ["/v2/models/resnet", "/v2/models/resnet/ready"]
-)
+@pytest.mark.parametrize("path", ["/v2/models/resnet", "/v2/models/resnet/ready"])
 def test_unknown_model_is_404(client, path):
     response = client.get(path)
     assert response.status_code == 404 and response.json()["error"]["field"] == "name"
@@ -90,5 +88,7 @@ def test_bad_request_structure_is_400(client):
     ]:
         response = client.post(f"/v2/models/{NAME}/infer", json=body)
         assert response.status_code == 400 and response.json()["error"]["field"] == field, response.text
-    response = client.post(f"/v2/models/{NAME}/infer", content=b"{", headers={"content-type": "application/json"})
+    response = client.post(
+        f"/v2/models/{NAME}/infer", content=b"{", headers={"content-type": "application/json"}
+    )
     assert response.status_code == 400 and response.json()["error"]["field"] == "body"

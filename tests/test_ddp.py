@@ -11,8 +11,8 @@ from pathlib import Path
 import torch
 
 from tests.test_train import write_synthetic_shards
-from training.train import weights_sha256
 from training.export import load_checkpoint
+from training.train import weights_sha256
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,7 @@ import pytest
 
 from service.imaging import (
     ImageError,
-    ImageTooLarge,
+    ImageTooLargeError,
     decode_depth,
     decode_intensity,
     decode_segments,
@@ -74,7 +74,7 @@ def test_header_size_matches_png_and_jpeg():
 
 def test_pixel_limit_is_checked_before_decoding():
     data = png(np.zeros((100, 100), np.uint8))
-    with pytest.raises(ImageTooLarge, match="100x100"):
+    with pytest.raises(ImageTooLargeError, match="100x100"):
         decode_intensity(data, max_pixels=100 * 99)
     assert decode_intensity(data, max_pixels=100 * 100).shape == (100, 100)
 

@@ -29,7 +29,17 @@ def server(tiny_model_path):
     """``part-serve`` with a long batching delay, so a request stays in flight long enough to signal."""
     port = _free_port()
     env = os.environ | {"PART_MAX_DELAY_MS": "800", "PART_LOG_LEVEL": "info"}
-    cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(tiny_model_path), "--threads", "1"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "service.cli",
+        "--port",
+        str(port),
+        "--model",
+        str(tiny_model_path),
+        "--threads",
+        "1",
+    ]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 30
@@ -53,7 +63,9 @@ def server(tiny_model_path):
 def test_serves_over_tcp_and_shuts_down_gracefully(server):
     proc, url = server
     files = encode_frame(synthetic_frame())
-    response = httpx.post(f"{url}/v1/perceive", **multipart(files), headers={"X-Request-ID": "tcp-1"}, timeout=10)
+    response = httpx.post(
+        f"{url}/v1/perceive", **multipart(files), headers={"X-Request-ID": "tcp-1"}, timeout=10
+    )
     assert response.status_code == 200 and response.headers["x-request-id"] == "tcp-1"
     assert len(response.json()["objects"][0]["parts"]) == 4
     assert httpx.get(f"{url}/v2/models/tiny-fixture", timeout=5).json()["platform"] == "onnx"

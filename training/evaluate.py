@@ -156,9 +156,7 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
                 fused[k] = fuse_rotation_bins(values, weights)[0]
     object_class = t["object_class"][first]
     results["objects"] = len(scenes)
-    results["object_class_vote"] = classification_summary(
-        confusion_matrix(object_class, voted, len(CLASSES)), CLASSES
-    )
+    results["object_class_vote"] = classification_summary(confusion_matrix(object_class, voted, len(CLASSES)), CLASSES)
 
     if "rotation" in outputs:
         part_err = angular_error(decode_rotation(outputs["rotation"], rotation), t["rotation"])
@@ -167,9 +165,7 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
             "mode": rotation["mode"],
             "parts": rotation_summary(part_err),
             "objects": rotation_summary(obj_err),
-            "per_class": {
-                c: rotation_summary(part_err[t["object_class"] == i]) for i, c in enumerate(CLASSES)
-            },
+            "per_class": {c: rotation_summary(part_err[t["object_class"] == i]) for i, c in enumerate(CLASSES)},
         }
     return results
 
@@ -349,9 +345,14 @@ def write_frames_report(report: dict, out: Path) -> None:
         "",
         "| measure | accuracy | n |",
         "|---|---:|---:|",
-        f"| full part | {_pct(report['full_part']['accuracy'])} | {report['full_part']['count']} |",
-        f"| reduced part | {_pct(report['reduced_part']['accuracy'])} | {report['reduced_part']['count']} |",
-        f"| object class (part vote) | {_pct(report['object_class']['accuracy'])} | {report['object_class']['count']} |",
+        *(
+            f"| {title} | {_pct(report[key]['accuracy'])} | {report[key]['count']} |"
+            for key, title in (
+                ("full_part", "full part"),
+                ("reduced_part", "reduced part"),
+                ("object_class", "object class (part vote)"),
+            )
+        ),
         "",
         f"Unclassified parts: {report['full_part']['unclassified']}, missing: {report['full_part']['missing']}.",
     ]

@@ -7,7 +7,9 @@
 # Budget on the 2-core machine: generating 25,000 training scenes ~25 min, training stops gracefully
 # after TRAIN_MIN minutes (keeping the best validation epoch), export < 1 min, evaluation ~1-2 min.
 # Steps are skipped when their output exists (delete it to redo); RESUME=1 continues a stopped run.
-# For data-parallel training set NPROC (processes on this machine), e.g. NPROC=2 runs torchrun.
+# Training runs data parallel, NPROC processes x 1 thread (torchrun, gloo): on the shared 2-core machine
+# that measured 520-555 samples/s against 437 for one process x 1 thread and 112 for one x 2 threads
+# (other jobs running); NPROC=1 trains in one process with all cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -22,7 +24,7 @@ SEED=${SEED:-0}
 TRAIN_MIN=${TRAIN_MIN:-45}
 EPOCHS=${EPOCHS:-30}
 LR=${LR:-1e-3}
-NPROC=${NPROC:-1}
+NPROC=${NPROC:-2}
 COSEG=${COSEG:-../shared/data/coseg-sample}
 SAMPLE_FRAMES=${SAMPLE_FRAMES:-../shared/data/sample-frames}
 
@@ -44,7 +46,8 @@ fi
 if [ "${RESUME:-0}" != 1 ] && [ -f "$RUN/ckpt.pt" ]; then
     echo "exists: $RUN/ckpt.pt (RESUME=1 to continue it)"
 elif [ "$NPROC" -gt 1 ]; then
-    "$PY" -m torch.distributed.run --standalone --nproc_per_node "$NPROC" -m training.cli "${train_args[@]}"
+    OMP_NUM_THREADS=1 "$PY" -m torch.distributed.run --standalone --nproc_per_node "$NPROC" \
+        -m training.cli "${train_args[@]}" --threads 1
 else
     "$PY" -m training.cli "${train_args[@]}"
 fi

@@ -303,11 +303,12 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             stopped = stopped or "epochs"
         accs = " ".join(f"{h} {val[h]:.3f}" for h in cfg.heads if h in val)
         rot = f" rot_err {val['rotation_error']:.1f}deg" if "rotation_error" in val else ""
-        remaining = (cfg.epochs - epoch) * (time.monotonic() - t_epoch)
+        elapsed = time.monotonic() - t_start
+        remaining = 0.0 if stopped else min((cfg.epochs - epoch) * (time.monotonic() - t_epoch), limit_s - elapsed)
         say(
             f"epoch {epoch}: train loss {train_metrics['train_loss']:.4f} val loss {val['loss']:.4f} "
             f"acc {accs}{rot} | {speed:.0f} samples/s, lr {record['lr']:.1e}, "
-            f"elapsed {_fmt_time(time.monotonic() - t_start)}, ETA {_fmt_time(remaining)}"
+            f"elapsed {_fmt_time(elapsed)}, ETA {_fmt_time(remaining)}"
             + (f" | best {best_val:.4f}" if bad_epochs else " | new best")
         )
         if rank == 0:

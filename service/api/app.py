@@ -32,7 +32,8 @@ TITLE = "Part perception"
 DESCRIPTION = (
     "Recognises objects through their parts in RGB-D frames with a segment mask (Gressmann et al., "
     "VISAPP 2017): every segment gets a full-part label, each object a class by the parts' vote and a "
-    "rotation about the vertical axis. Errors are `{\"error\": {\"field\", \"message\"}}` naming the field at fault."
+    "rotation about the vertical axis. Errors are "
+    '`{"error": {"field", "message"}}` naming the field at fault.'
 )
 _log = get_logger("app")
 
@@ -52,7 +53,9 @@ async def _load(state: ServiceState, loader: ModelLoader) -> None:
         _log.error("model failed to load", extra={"model": str(state.settings.model), "error": str(exc)})
         return
     state.set_model(model)
-    _log.info("model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version})
+    _log.info(
+        "model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version}
+    )
 
 
 def _validation_errors_as_400(schema: dict) -> None:
@@ -63,8 +66,15 @@ def _validation_errors_as_400(schema: dict) -> None:
             responses = operation.get("responses", {})
             if "HTTPValidationError" in json.dumps(responses.get("422", {})):
                 del responses["422"]
-                responses.setdefault("400", {"description": "Invalid request.", "content": {"application/json": {
-                    "schema": {"$ref": "#/components/schemas/ErrorResponse"}}}})  # fmt: skip
+                responses.setdefault(
+                    "400",
+                    {
+                        "description": "Invalid request.",
+                        "content": {
+                            "application/json": {"schema": {"$ref": "#/components/schemas/ErrorResponse"}}
+                        },
+                    },
+                )
     components = schema["components"]["schemas"]
     if "HTTPValidationError" not in json.dumps(schema["paths"]):
         components.pop("HTTPValidationError", None)
@@ -91,7 +101,9 @@ def _openapi(app: FastAPI) -> Callable[[], dict]:
     return openapi
 
 
-def create_app(settings: Settings | None = None, model: PartModel | None = None, loader: ModelLoader = load_model):
+def create_app(
+    settings: Settings | None = None, model: PartModel | None = None, loader: ModelLoader = load_model
+):
     """The app. ``settings`` default to the ``PART_*`` environment; a given ``model`` is served at once
     (no loading, no lifespan needed), otherwise ``loader(settings)`` runs in a thread at startup."""
     settings = settings or Settings.from_env()
@@ -142,7 +154,9 @@ def configure_logging(level: str) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="The part-perception app module.")
-    parser.add_argument("--write-openapi", metavar="PATH", required=True, help="write the OpenAPI document to PATH")
+    parser.add_argument(
+        "--write-openapi", metavar="PATH", required=True, help="write the OpenAPI document to PATH"
+    )
     args = parser.parse_args(argv)
     print(write_openapi(args.write_openapi))
 

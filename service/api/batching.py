@@ -13,6 +13,7 @@ loop, so the event loop never blocks on the model and the batcher works from any
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import queue
 import threading
 import time
@@ -24,7 +25,7 @@ import numpy as np
 Outputs = dict[str, np.ndarray]
 
 
-class BatcherClosed(RuntimeError):
+class BatcherClosedError(RuntimeError):
     """The batcher is shutting down and takes no more requests."""
 
 
@@ -91,7 +92,7 @@ class MicroBatcher:
     def _ensure_started(self) -> None:
         with self._lock:
             if self._closed:
-                raise BatcherClosed("the service is shutting down")
+                raise BatcherClosedError("the service is shutting down")
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="part-batcher", daemon=True)
                 self._thread.start()
@@ -122,7 +123,11 @@ class MicroBatcher:
             item, self._carry = self._carry, None
             return item
         try:
-            return self._queue.get(timeout=timeout) if timeout is None or timeout > 0 else self._queue.get_nowait()
+            return (
+                self._queue.get(timeout=timeout)
+                if timeout is None or timeout > 0
+                else self._queue.get_nowait()
+            )
         except queue.Empty:
             return None
 
@@ -165,7 +170,6 @@ class MicroBatcher:
 
     @staticmethod
     def _call(item: _Item, result: BatchResult | None, error: BaseException | None) -> None:
-        try:
+        # RuntimeError: the request's event loop is already closed, nobody is waiting.
+        with contextlib.suppress(RuntimeError):
             item.loop.call_soon_threadsafe(_resolve, item.future, result, error)
-        except RuntimeError:  # the request's event loop is already closed: nobody is waiting
-            pass

@@ -14,7 +14,8 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from service.imaging import ImageError, ImageTooLarge
+from service.api.batching import BatcherClosedError
+from service.imaging import ImageError, ImageTooLargeError
 from service.pipeline import FrameError
 
 
@@ -62,15 +63,39 @@ def validation_error_field(errors: Sequence[dict], prefix: str | None = None) ->
 
 #: Documented error responses of the request-taking endpoints.
 ERROR_RESPONSES: dict[int | str, dict] = {
-    400: {"model": ErrorResponse, "description": "Malformed body.", "content": {"application/json": {
-        "example": error_example("body", "is not valid JSON: Invalid JSON: EOF while parsing a value")}}},
-    413: {"model": ErrorResponse, "description": "Body or image too large.", "content": {"application/json": {
-        "example": error_example("rgb", "has 8000x8000 pixels, more than the limit of 16777216")}}},
-    415: {"model": ErrorResponse, "description": "Unsupported media type.", "content": {"application/json": {
-        "example": error_example("content-type", "must be multipart/form-data or application/json")}}},
-    422: {"model": ErrorResponse, "description": "A field is missing or invalid.", "content": {"application/json": {
-        "example": error_example("depth", "must be 16-bit, got 8-bit")}}},
-}  # fmt: skip
+    400: {
+        "model": ErrorResponse,
+        "description": "Malformed body.",
+        "content": {
+            "application/json": {
+                "example": error_example("body", "is not valid JSON: Invalid JSON: EOF while parsing a value")
+            }
+        },
+    },
+    413: {
+        "model": ErrorResponse,
+        "description": "Body or image too large.",
+        "content": {
+            "application/json": {
+                "example": error_example("rgb", "has 8000x8000 pixels, more than the limit of 16777216")
+            }
+        },
+    },
+    415: {
+        "model": ErrorResponse,
+        "description": "Unsupported media type.",
+        "content": {
+            "application/json": {
+                "example": error_example("content-type", "must be multipart/form-data or application/json")
+            }
+        },
+    },
+    422: {
+        "model": ErrorResponse,
+        "description": "A field is missing or invalid.",
+        "content": {"application/json": {"example": error_example("depth", "must be 16-bit, got 8-bit")}},
+    },
+}
 
 
 async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
@@ -78,11 +103,15 @@ async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
 
 
 async def _image_error(request: Request, exc: ImageError) -> JSONResponse:
-    return error_response(413 if isinstance(exc, ImageTooLarge) else 422, exc.field, exc.message)
+    return error_response(413 if isinstance(exc, ImageTooLargeError) else 422, exc.field, exc.message)
 
 
 async def _frame_error(request: Request, exc: FrameError) -> JSONResponse:
     return error_response(422, exc.field, exc.message)
+
+
+async def _closed(request: Request, exc: BatcherClosedError) -> JSONResponse:
+    return error_response(503, None, str(exc))
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
@@ -104,5 +133,6 @@ def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(ApiError, _api_error)
     app.add_exception_handler(ImageError, _image_error)
     app.add_exception_handler(FrameError, _frame_error)
+    app.add_exception_handler(BatcherClosedError, _closed)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)

@@ -29,12 +29,20 @@ class Metrics:
             buckets=_LATENCY_BUCKETS,
             registry=self.registry,
         )
-        self.in_flight = Gauge("part_http_requests_in_flight", "HTTP requests being served.", registry=self.registry)
+        self.in_flight = Gauge(
+            "part_http_requests_in_flight", "HTTP requests being served.", registry=self.registry
+        )
         self.batch_parts = Histogram(
-            "part_batch_parts", "Parts (rows) per batched model call.", buckets=_COUNT_BUCKETS, registry=self.registry
+            "part_batch_parts",
+            "Parts (rows) per batched model call.",
+            buckets=_COUNT_BUCKETS,
+            registry=self.registry,
         )
         self.batch_requests = Histogram(
-            "part_batch_requests", "Requests per batched model call.", buckets=_COUNT_BUCKETS, registry=self.registry
+            "part_batch_requests",
+            "Requests per batched model call.",
+            buckets=_COUNT_BUCKETS,
+            registry=self.registry,
         )
         self.model_latency = Histogram(
             "part_model_duration_seconds",

@@ -26,7 +26,7 @@ def _endpoint(scope: Scope) -> str:
 
 
 class BodyTooLarge(HTTPException):
-    """The streamed request body passed the limit (an HTTPException, so FastAPI's body parsing re-raises it)."""
+    """The streamed request body passed the limit (an HTTPException: FastAPI's body parsing re-raises it)."""
 
     def __init__(self, limit: int):
         super().__init__(413, f"request body is larger than the limit of {limit} bytes")
@@ -34,7 +34,7 @@ class BodyTooLarge(HTTPException):
 
 class RequestMiddleware:
     """Takes the client's ``X-Request-ID`` (or makes one) and returns it, logs one JSON line per request,
-    counts it in :class:`Metrics`, enforces ``max_body_bytes`` (a declared ``Content-Length`` above it is a 413
+    counts it in :class:`Metrics`, enforces ``max_body_bytes`` (a declared ``Content-Length`` above it: 413
     before anything is read; a longer streamed body raises :class:`BodyTooLarge` from ``receive``, which the
     HTTP error handler turns into a 413), and turns an unhandled exception into a JSON 500 instead of a
     dropped connection (logged with its traceback)."""
@@ -92,7 +92,9 @@ class RequestMiddleware:
             _log.exception("unhandled error", extra={"method": scope["method"], "path": scope["path"]})
             status = 500
             if not started:
-                response = error_response(500, None, "internal server error", headers={REQUEST_ID_HEADER: rid})
+                response = error_response(
+                    500, None, "internal server error", headers={REQUEST_ID_HEADER: rid}
+                )
                 await response(scope, receive, send)
         finally:
             seconds = time.perf_counter() - start

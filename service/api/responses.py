@@ -16,7 +16,9 @@ class Liveness(BaseModel):
 
 class Readiness(BaseModel):
     status: Literal["ready", "loading", "failed"] = Field(examples=["ready"])
-    model: str | None = Field(default=None, description="Name of the loaded model.", examples=["part-perception"])
+    model: str | None = Field(
+        default=None, description="Name of the loaded model.", examples=["part-perception"]
+    )
     detail: str | None = Field(default=None, description="Why the model failed to load.", examples=[None])
 
 
@@ -40,7 +42,9 @@ class ModelDescription(BaseModel):
     name: str = Field(examples=["part-perception"])
     version: str = Field(examples=["1.0.0"])
     platform: Literal["onnx"] = "onnx"
-    channels: list[str] = Field(description="Input channels in order.", examples=[["mask", "intensity", "depth"]])
+    channels: list[str] = Field(
+        description="Input channels in order.", examples=[["mask", "intensity", "depth"]]
+    )
     inputs: list[TensorMetadata]
     outputs: list[TensorMetadata]
     labels: Labels
@@ -49,7 +53,7 @@ class ModelDescription(BaseModel):
         examples=[{"mode": "binned", "bins": 36, "bin_width_degrees": 10.0}],
     )
     metadata: dict[str, str | list[float]] = Field(
-        description="Normalisation statistics (`mean`, `scale` per channel) and provenance (`data_hash`, ...)."
+        description="Normalisation statistics (`mean`, `scale` per channel), provenance (`data_hash`, ...)."
     )
 
 

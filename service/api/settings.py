@@ -33,11 +33,16 @@ class Settings(BaseModel):
     workers: int = Field(default=1, ge=1, le=64, description="uvicorn worker processes.")
     max_batch: int = Field(default=64, ge=1, le=4096, description="Most parts in one batched model call.")
     max_delay_ms: float = Field(
-        default=1.0, ge=0, le=1000, description="Longest wait for more requests to join a batch, milliseconds."
+        default=1.0,
+        ge=0,
+        le=1000,
+        description="Longest wait for more requests to join a batch, milliseconds.",
     )
     max_body_mb: float = Field(default=20.0, gt=0, le=1024, description="Largest request body, megabytes.")
     max_pixels: int = Field(default=4096 * 4096, ge=1, description="Largest image, pixels (width x height).")
-    threads: int = Field(default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core).")
+    threads: int = Field(
+        default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core)."
+    )
     preprocess_threads: int = Field(
         default=0, ge=0, le=256, description="Threads decoding and preprocessing frames (0 = one per core)."
     )

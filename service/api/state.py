@@ -17,7 +17,7 @@ from service.pipeline import Perceiver
 
 @dataclass
 class ServiceState:
-    """``status``: ``"loading"`` until the model is loaded, then ``"ready"`` (or ``"failed"`` with ``error``)."""
+    """``status``: ``"loading"`` until the model is loaded, then ``"ready"`` (or ``"failed"``: ``error``)."""
 
     settings: Settings
     metrics: Metrics = field(default_factory=Metrics)
@@ -35,7 +35,9 @@ class ServiceState:
     def executor(self) -> ThreadPoolExecutor:
         """The decode/preprocess thread pool (made on first use, again after :meth:`close`)."""
         if self._executor is None:
-            self._executor = ThreadPoolExecutor(self.settings.preprocess_pool_size, thread_name_prefix="part-prep")
+            self._executor = ThreadPoolExecutor(
+                self.settings.preprocess_pool_size, thread_name_prefix="part-prep"
+            )
         return self._executor
 
     @property

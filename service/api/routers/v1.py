@@ -24,11 +24,19 @@ router = APIRouter(prefix="/v1", tags=["v1"])
 
 #: A 24x24 frame with two segments, as the JSON request example (the multipart request sends the same PNGs).
 EXAMPLE_FRAME = {
-    "rgb": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYCAAAAADFHGIkAAAAE0lEQVQoz2O0YcEOmEbBKCAfAAByIgUYRiiqCQAAAABJRU5ErkJggg==",
-    "depth": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYEAAAAACVjL5nAAAAKklEQVQ4y2NkvcNAEmBiYBhsGljgrBkM//HC8kHrh1ENoxqopYFxGORpANHuEfOLZy8EAAAAAElFTkSuQmCC",
-    "segments": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYCAAAAADFHGIkAAAAHElEQVQoz2NgoD1ghBNI9D8gZsKlY1SClhL0AAAGqgEgVh9jqgAAAABJRU5ErkJggg==",
-    "options": {"fx": 525.0, "fy": 525.0, "cx": 11.5, "cy": 11.5, "depth_scale": 1000, "objects": [[1, 2]], "top_k": 2},
-}  # fmt: skip
+    "rgb": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYCAAAAADFHGIkAAAAE0lEQVQoz2O0YcEOmEbBKCAfAAByIgUYRiiqCQAAAABJRU5ErkJggg==",  # noqa: E501
+    "depth": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYEAAAAACVjL5nAAAAKklEQVQ4y2NkvcNAEmBiYBhsGljgrBkM//HC8kHrh1ENoxqopYFxGORpANHuEfOLZy8EAAAAAElFTkSuQmCC",  # noqa: E501
+    "segments": "iVBORw0KGgoAAAANSUhEUgAAABgAAAAYCAAAAADFHGIkAAAAHElEQVQoz2NgoD1ghBNI9D8gZsKlY1SClhL0AAAGqgEgVh9jqgAAAABJRU5ErkJggg==",  # noqa: E501
+    "options": {
+        "fx": 525.0,
+        "fy": 525.0,
+        "cx": 11.5,
+        "cy": 11.5,
+        "depth_scale": 1000,
+        "objects": [[1, 2]],
+        "top_k": 2,
+    },
+}
 
 _PERCEPTION_EXAMPLE = {
     "model": {"name": "part-perception", "version": "1.0.0"},
@@ -39,23 +47,46 @@ _PERCEPTION_EXAMPLE = {
             "rotation": {"degrees": 125.0, "bin": 12, "bin_width_degrees": 10.0, "probability": 0.42},
             "parts": [
                 {
-                    "segment_id": 1, "pixels": 128, "status": "classified", "reason": None,
-                    "label": "chair.back", "probability": 0.77, "reduced_label": "back", "reduced_probability": 0.8,
-                    "top_k": [{"label": "chair.back", "probability": 0.77}, {"label": "chair.seat", "probability": 0.1}],
+                    "segment_id": 1,
+                    "pixels": 128,
+                    "status": "classified",
+                    "reason": None,
+                    "label": "chair.back",
+                    "probability": 0.77,
+                    "reduced_label": "back",
+                    "reduced_probability": 0.8,
+                    "top_k": [
+                        {"label": "chair.back", "probability": 0.77},
+                        {"label": "chair.seat", "probability": 0.1},
+                    ],
                     "weight": 8.71,
                 },
                 {
-                    "segment_id": 2, "pixels": 9, "status": "too_small", "reason": "segment has 9 pixels, fewer than 16",
-                    "label": None, "probability": None, "reduced_label": None, "reduced_probability": None,
-                    "top_k": [], "weight": 0.0,
+                    "segment_id": 2,
+                    "pixels": 9,
+                    "status": "too_small",
+                    "reason": "segment has 9 pixels, fewer than 16",
+                    "label": None,
+                    "probability": None,
+                    "reduced_label": None,
+                    "reduced_probability": None,
+                    "top_k": [],
+                    "weight": 0.0,
                 },
             ],
         }
     ],
     "unassigned_segment_ids": [],
-    "timings_ms": {"receive": 0.4, "decode": 0.9, "preprocess": 4.1, "queue": 0.3, "model": 2.3, "postprocess": 0.4,
-                   "total": 8.6},
-}  # fmt: skip
+    "timings_ms": {
+        "receive": 0.4,
+        "decode": 0.9,
+        "preprocess": 4.1,
+        "queue": 0.3,
+        "model": 2.3,
+        "postprocess": 0.4,
+        "total": 8.6,
+    },
+}
 
 _MULTIPART_SCHEMA = {
     "type": "object",
@@ -70,7 +101,7 @@ _MULTIPART_SCHEMA = {
         "segments": {
             "type": "string",
             "format": "binary",
-            "description": "Single-channel 8- or 16-bit PNG, the size of `depth`: 0 = no object, k > 0 = segment k.",
+            "description": "Single-channel 8- or 16-bit PNG, size of `depth`; 0 = no object, k = segment k.",
         },
         "options": {
             "type": "string",
@@ -95,14 +126,14 @@ PERCEIVE_REQUEST_BODY = {
             },
             "application/json": {
                 "schema": {"$ref": "#/components/schemas/PerceiveJSONRequest"},
-                "examples": {"two-segments": {"summary": "A 24x24 frame with two segments", "value": EXAMPLE_FRAME}},
+                "examples": {
+                    "two-segments": {"summary": "A 24x24 frame with two segments", "value": EXAMPLE_FRAME}
+                },
             },
         },
     }
 }
 
-#: Smallest image side, pixels.
-MIN_IMAGE_SIDE = 3
 #: Most parts a perceive form may have (it needs 4).
 _MAX_FORM_FIELDS = 8
 
@@ -114,13 +145,9 @@ def _prepare(perceiver: Perceiver, parsed: PerceiveInput, max_pixels: int) -> tu
     depth = decode_depth(parsed.depth, max_pixels)
     segments = decode_segments(parsed.segments, max_pixels)
     decode_ms = (time.perf_counter() - t0) * 1000
-    if min(depth.shape) < MIN_IMAGE_SIDE:  # normal estimation needs a 3x3 neighbourhood
-        raise ApiError(422, "depth", f"must be at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels, got {depth.shape[::-1]}")
     options = parsed.options
     frame = Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale)
     prepared = perceiver.preprocess(frame, options.objects)
-    if not np.isfinite(prepared.inputs).all():
-        raise ApiError(422, "options", "depth_scale and intrinsics give non-finite network inputs for this frame")
     return prepared, decode_ms
 
 
@@ -128,12 +155,16 @@ async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media == "multipart/form-data":
         limit = state.settings.max_body_bytes
-        async with request.form(max_files=_MAX_FORM_FIELDS, max_fields=_MAX_FORM_FIELDS, max_part_size=limit) as form:
+        async with request.form(
+            max_files=_MAX_FORM_FIELDS, max_fields=_MAX_FORM_FIELDS, max_part_size=limit
+        ) as form:
             return await parse_multipart(form)
     if media == "application/json":
         body = await request.body()
         return await asyncio.get_running_loop().run_in_executor(state.executor, parse_json, body)
-    raise ApiError(415, "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}")
+    raise ApiError(
+        415, "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}"
+    )
 
 
 @router.post(
@@ -168,7 +199,9 @@ async def perceive(request: Request) -> PerceptionResponse:
     batch = await state.batcher.submit(prepared.inputs)
     if not all(np.isfinite(v).all() for v in batch.outputs.values()):
         raise ApiError(422, "options", "the frame's values are outside the model's numeric range")
-    prepared.timings_ms.update(receive=receive_ms, decode=decode_ms, queue=batch.queue_ms, model=batch.model_ms)
+    prepared.timings_ms.update(
+        receive=receive_ms, decode=decode_ms, queue=batch.queue_ms, model=batch.model_ms
+    )
     response = perceiver.postprocess(prepared, batch.outputs, parsed.options.top_k)
     response.timings_ms["total"] = (time.perf_counter() - t0) * 1000
     for stage in ("decode", "preprocess", "queue", "model", "postprocess"):
@@ -192,9 +225,19 @@ async def perceive(request: Request) -> PerceptionResponse:
                         "channels": ["mask", "intensity", "depth", "normal_x", "normal_y", "normal_z"],
                         "inputs": [{"name": "input", "datatype": "FP32", "shape": [-1, 6, 96, 96]}],
                         "outputs": [{"name": "full_part", "datatype": "FP32", "shape": [-1, 28]}],
-                        "labels": {"classes": ["chair"], "full_parts": ["chair.leg"], "reduced_parts": ["leg"]},
+                        "labels": {
+                            "classes": ["chair"],
+                            "full_parts": ["chair.leg"],
+                            "reduced_parts": ["leg"],
+                        },
                         "rotation": {"mode": "binned", "bins": 36, "bin_width_degrees": 10.0},
-                        "metadata": {"mean": [0.5], "scale": [1.0], "data_hash": "3f2a", "created": "", "command": ""},
+                        "metadata": {
+                            "mean": [0.5],
+                            "scale": [1.0],
+                            "data_hash": "3f2a",
+                            "created": "",
+                            "command": "",
+                        },
                     }
                 }
             }

@@ -82,7 +82,9 @@ class InferRequest(BaseModel):
     id: str | None = None
     parameters: dict[str, Any] | None = None
     inputs: list[InferInputTensor] = Field(min_length=1)
-    outputs: list[RequestedOutput] | None = Field(default=None, description="Outputs to return (default: all).")
+    outputs: list[RequestedOutput] | None = Field(
+        default=None, description="Outputs to return (default: all)."
+    )
 
 
 class InferOutputTensor(BaseModel):
@@ -126,9 +128,15 @@ _INFER_RESPONSE_EXAMPLE = {
     "model_name": "part-perception",
     "model_version": "1.0.0",
     "id": "42",
-    "outputs": [{"name": "object_class", "shape": [1, 8], "datatype": "FP32", "data": [0.6, 0.1, 0.1, 0.05, 0.05, 0.04,
-                                                                                        0.03, 0.03]}],
-}  # fmt: skip
+    "outputs": [
+        {
+            "name": "object_class",
+            "shape": [1, 8],
+            "datatype": "FP32",
+            "data": [0.6, 0.1, 0.1, 0.05, 0.05, 0.04, 0.03, 0.03],
+        }
+    ],
+}
 
 
 def _model(request: Request, name: str) -> PartModel:
@@ -140,15 +148,28 @@ def _model(request: Request, name: str) -> PartModel:
     return model
 
 
-@router.get("", response_model=ServerMetadata, summary="Server metadata",
-            responses={200: {"content": {"application/json": {"example": {
-                "name": SERVER_NAME, "version": "0.1.0", "extensions": []}}}}})  # fmt: skip
+@router.get(
+    "",
+    response_model=ServerMetadata,
+    summary="Server metadata",
+    responses={
+        200: {
+            "content": {
+                "application/json": {"example": {"name": SERVER_NAME, "version": "0.1.0", "extensions": []}}
+            }
+        }
+    },
+)
 async def server_metadata() -> ServerMetadata:
     return ServerMetadata(name=SERVER_NAME, version=SERVER_VERSION)
 
 
-@router.get("/health/live", response_model=ServerLive, summary="Server liveness",
-            responses={200: {"content": {"application/json": {"example": {"live": True}}}}})  # fmt: skip
+@router.get(
+    "/health/live",
+    response_model=ServerLive,
+    summary="Server liveness",
+    responses={200: {"content": {"application/json": {"example": {"live": True}}}}},
+)
 async def server_live() -> ServerLive:
     return ServerLive(live=True)
 
@@ -168,17 +189,29 @@ async def server_ready(request: Request) -> ServerReady | JSONResponse:
     return ServerReady(ready=True)
 
 
-@router.get("/models/{name}", response_model=ModelMetadataV2, summary="Model metadata",
-            responses={200: {"content": {"application/json": {"example": _METADATA_EXAMPLE}}}, **_NOT_FOUND})  # fmt: skip
+@router.get(
+    "/models/{name}",
+    response_model=ModelMetadataV2,
+    summary="Model metadata",
+    responses={200: {"content": {"application/json": {"example": _METADATA_EXAMPLE}}}, **_NOT_FOUND},
+)
 async def model_metadata(request: Request, name: str) -> ModelMetadataV2:
     model = _model(request, name)
     inputs, outputs = model_tensors(model)
-    return ModelMetadataV2(name=model.metadata.name, versions=[model.metadata.version], inputs=inputs, outputs=outputs)
+    return ModelMetadataV2(
+        name=model.metadata.name, versions=[model.metadata.version], inputs=inputs, outputs=outputs
+    )
 
 
-@router.get("/models/{name}/ready", response_model=ModelReady, summary="Model readiness",
-            responses={200: {"content": {"application/json": {"example": {"name": "part-perception", "ready": True}}}},
-                       **_NOT_FOUND})  # fmt: skip
+@router.get(
+    "/models/{name}/ready",
+    response_model=ModelReady,
+    summary="Model readiness",
+    responses={
+        200: {"content": {"application/json": {"example": {"name": "part-perception", "ready": True}}}},
+        **_NOT_FOUND,
+    },
+)
 async def model_ready(request: Request, name: str) -> ModelReady:
     model = _model(request, name)
     return ModelReady(name=model.metadata.name, ready=True)
@@ -187,14 +220,19 @@ async def model_ready(request: Request, name: str) -> ModelReady:
 def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
     expected = [channels, CROP_SIZE, CROP_SIZE]
     if tensor.name != INPUT_NAME:
-        raise ApiError(400, "inputs.0.name", f"unknown input {tensor.name!r}; the model's input is {INPUT_NAME!r}")
+        raise ApiError(
+            400, "inputs.0.name", f"unknown input {tensor.name!r}; the model's input is {INPUT_NAME!r}"
+        )
     if tensor.datatype != "FP32":
         raise ApiError(400, "inputs.0.datatype", f"must be 'FP32', got {tensor.datatype!r}")
     if len(tensor.shape) != 4 or tensor.shape[1:] != expected or tensor.shape[0] < 1:
         raise ApiError(400, "inputs.0.shape", f"must be [N, {', '.join(map(str, expected))}] with N >= 1")
     if len(tensor.data) != math.prod(tensor.shape):
-        raise ApiError(400, "inputs.0.data", f"has {len(tensor.data)} values, shape {tensor.shape} needs "
-                       f"{math.prod(tensor.shape)}")  # fmt: skip
+        raise ApiError(
+            400,
+            "inputs.0.data",
+            f"has {len(tensor.data)} values, shape {tensor.shape} needs {math.prod(tensor.shape)}",
+        )
     array = np.asarray(tensor.data, dtype=np.float32).reshape(tensor.shape)
     if not np.isfinite(array).all():
         raise ApiError(400, "inputs.0.data", "values must be finite FP32 numbers")
@@ -205,15 +243,32 @@ def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
     "/models/{name}/infer",
     response_model=InferResponse,
     summary="Raw tensor inference on normalised inputs (N, C, 96, 96)",
-    openapi_extra={"requestBody": {"content": {"application/json": {"examples": {
-        "one-row": {"summary": "One part; `data` shortened (it needs 6 x 96 x 96 values)", "value": _INFER_EXAMPLE}}}}}},
+    openapi_extra={
+        "requestBody": {
+            "content": {
+                "application/json": {
+                    "examples": {
+                        "one-row": {
+                            "summary": "One part; `data` shortened (it needs 6 x 96 x 96 values)",
+                            "value": _INFER_EXAMPLE,
+                        }
+                    }
+                }
+            }
+        }
+    },
     responses={
         200: {"content": {"application/json": {"example": _INFER_RESPONSE_EXAMPLE}}},
-        400: {"model": ErrorResponse, "description": "Bad tensor name, shape, datatype or data.",
-              "content": {"application/json": {"example": error_example("inputs.0.shape", "must be [N, 6, 96, 96]")}}},
+        400: {
+            "model": ErrorResponse,
+            "description": "Bad tensor name, shape, datatype or data.",
+            "content": {
+                "application/json": {"example": error_example("inputs.0.shape", "must be [N, 6, 96, 96]")}
+            },
+        },
         **_NOT_FOUND,
     },
-)  # fmt: skip
+)
 async def infer(request: Request, name: str, body: InferRequest) -> InferResponse:
     model = _model(request, name)
     meta = model.metadata
