@@ -34,7 +34,8 @@ def test_one_batched_call_gives_same_answers_as_single_parts(perceiver):
     frame, _ = load_sample_frame(SAMPLE_NAMES[0])
     prepared = perceiver.preprocess(frame)
     together = perceiver.model.predict(prepared.inputs)["full_part"]
-    alone = np.concatenate([perceiver.model.predict(prepared.inputs[i : i + 1])["full_part"] for i in range(len(prepared.inputs))])
+    rows = range(len(prepared.inputs))
+    alone = np.concatenate([perceiver.model.predict(prepared.inputs[i : i + 1])["full_part"] for i in rows])
     assert np.allclose(together, alone, atol=1e-5)
 
 
