@@ -174,23 +174,13 @@ def run_levels(url: str, files: dict[str, bytes], levels: list[int], per_level: 
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    parser.add_argument(
-        "--model", type=Path, default=None, help="ONNX model (default: shipped, else fixture)"
-    )
-    parser.add_argument(
-        "--requests", type=int, default=200, help="requests per concurrency level (at least 10 x c)"
-    )
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", type=Path, default=None, help="ONNX model (default: shipped, else fixture)")
+    parser.add_argument("--requests", type=int, default=200, help="requests per concurrency level (at least 10 x c)")
     parser.add_argument("--levels", type=int, nargs="+", default=[1, 8, 32])
-    parser.add_argument(
-        "--duration", type=float, default=0, help="soak seconds at concurrency 8 (0 = no soak)"
-    )
+    parser.add_argument("--duration", type=float, default=0, help="soak seconds at concurrency 8 (0 = no soak)")
     parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
-    parser.add_argument(
-        "--no-compare", action="store_true", help="skip the run with cross-request batching off"
-    )
+    parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
     args = parser.parse_args()
 
     model = args.model or (SHIPPED if SHIPPED.is_file() else None)

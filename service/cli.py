@@ -27,9 +27,7 @@ def serve(
     ctx: typer.Context,
     host: str = typer.Option("127.0.0.1", envvar="PART_HOST", help="Interface to listen on."),
     port: int = typer.Option(8000, envvar="PART_PORT", help="TCP port."),
-    model: Path = typer.Option(
-        Path("models/part-perception.onnx"), envvar="PART_MODEL", help="ONNX model file."
-    ),
+    model: Path = typer.Option(Path("models/part-perception.onnx"), envvar="PART_MODEL", help="ONNX model file."),
     workers: int = typer.Option(1, envvar="PART_WORKERS", help="Worker processes."),
     max_batch: int = typer.Option(64, envvar="PART_MAX_BATCH", help="Most parts in one batched model call."),
     max_delay_ms: float = typer.Option(
@@ -37,9 +35,7 @@ def serve(
     ),
     max_body_mb: float = typer.Option(20.0, envvar="PART_MAX_BODY_MB", help="Largest request body, MB."),
     max_pixels: int = typer.Option(4096 * 4096, envvar="PART_MAX_PIXELS", help="Largest image, pixels."),
-    threads: int = typer.Option(
-        0, envvar="PART_THREADS", help="onnxruntime intra-op threads (0 = per core)."
-    ),
+    threads: int = typer.Option(0, envvar="PART_THREADS", help="onnxruntime intra-op threads (0 = per core)."),
     log_level: str = typer.Option("info", envvar="PART_LOG_LEVEL", help="debug, info, warning, error."),
     shutdown_timeout_s: float = typer.Option(
         30.0, envvar="PART_SHUTDOWN_TIMEOUT_S", help="Longest wait for in-flight requests on shutdown, s."

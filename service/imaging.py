@@ -72,9 +72,7 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-def decode_image(
-    data: bytes, field: str, max_pixels: int, formats: tuple[str, ...] = ("png", "jpeg")
-) -> np.ndarray:
+def decode_image(data: bytes, field: str, max_pixels: int, formats: tuple[str, ...] = ("png", "jpeg")) -> np.ndarray:
     """Decode image bytes unchanged (bit depth and channels as stored, no EXIF rotation).
 
     Raises :class:`ImageError` for empty, unsupported or undecodable data and :class:`ImageTooLargeError`

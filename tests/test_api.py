@@ -44,9 +44,7 @@ def test_sample_frames_answer_every_segment(client, tiny_model, name):
     response = client.post("/v1/perceive", **multipart(files, options))
     assert response.status_code == 200, response.text
     body = response.json()
-    mask = cv2.imread(
-        str(REPO.parent / "shared/data/sample-frames" / f"{name}.segments.png"), cv2.IMREAD_UNCHANGED
-    )
+    mask = cv2.imread(str(REPO.parent / "shared/data/sample-frames" / f"{name}.segments.png"), cv2.IMREAD_UNCHANGED)
     present = sorted(int(i) for i in np.unique(mask) if i)
     assert sorted(_parts(body)) == present
     assert set(body["timings_ms"]) >= STAGES
@@ -170,9 +168,7 @@ async def test_concurrent_requests_are_batched_and_kept_apart(tiny_model):
     transport = httpx.ASGITransport(app=app)
     async with httpx.AsyncClient(transport=transport, base_url="http://test") as http:
         alone = [(await http.post("/v1/perceive", **multipart(encode_frame(f)))).json() for f in frames]
-        together = await asyncio.gather(
-            *(http.post("/v1/perceive", **multipart(encode_frame(f))) for f in frames)
-        )
+        together = await asyncio.gather(*(http.post("/v1/perceive", **multipart(encode_frame(f))) for f in frames))
         metrics = (await http.get("/metrics")).text
     for single, response in zip(alone, together, strict=True):
         assert response.status_code == 200
@@ -184,9 +180,7 @@ async def test_concurrent_requests_are_batched_and_kept_apart(tiny_model):
 
 def test_committed_openapi_document_is_current():
     committed = json.loads((REPO / "openapi" / "openapi.json").read_text())
-    assert committed == openapi_document(), (
-        "regenerate with: python -m service.cli openapi openapi/openapi.json"
-    )
+    assert committed == openapi_document(), "regenerate with: python -m service.cli openapi openapi/openapi.json"
 
 
 def test_openapi_documents_both_media_types_and_examples():

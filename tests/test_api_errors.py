@@ -56,16 +56,12 @@ def test_sizes_that_differ(client):
         "differs",
     )
     smaller = png(FRAME["segments"][:, :70])
-    _error(
-        client.post("/v1/perceive", **multipart(FILES | {"segments": smaller})), 422, "segments", "differs"
-    )
+    _error(client.post("/v1/perceive", **multipart(FILES | {"segments": smaller})), 422, "segments", "differs")
 
 
 def test_empty_mask(client):
     empty = png(np.zeros_like(FRAME["segments"]))
-    _error(
-        client.post("/v1/perceive", **multipart(FILES | {"segments": empty})), 422, "segments", "no segments"
-    )
+    _error(client.post("/v1/perceive", **multipart(FILES | {"segments": empty})), 422, "segments", "no segments")
 
 
 @pytest.mark.parametrize(
@@ -90,9 +86,7 @@ def test_bad_options(client, options, field, contains):
 
 
 def test_tiny_depth_scale_gives_non_finite_inputs(client):
-    _error(
-        client.post("/v1/perceive", **multipart(FILES, {"depth_scale": 1e-300})), 422, "options", "non-finite"
-    )
+    _error(client.post("/v1/perceive", **multipart(FILES, {"depth_scale": 1e-300})), 422, "options", "non-finite")
 
 
 def test_image_sent_as_text_field_and_unknown_field(client):

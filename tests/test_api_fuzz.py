@@ -75,9 +75,7 @@ _SHAPES = st.tuples(st.integers(1, 40), st.integers(1, 40))
     seed=st.integers(0, 2**16),
 )
 @settings(max_examples=40, deadline=None, suppress_health_check=list(HealthCheck))
-def test_random_frames_and_options_never_500(
-    size, other, same_size, depth_dtype, rgb_channels, n_ids, options, seed
-):
+def test_random_frames_and_options_never_500(size, other, same_size, depth_dtype, rgb_channels, n_ids, options, seed):
     rng = np.random.default_rng(seed)
     h, w = size
     dh, dw = size if same_size else other

@@ -88,7 +88,5 @@ def test_bad_request_structure_is_400(client):
     ]:
         response = client.post(f"/v2/models/{NAME}/infer", json=body)
         assert response.status_code == 400 and response.json()["error"]["field"] == field, response.text
-    response = client.post(
-        f"/v2/models/{NAME}/infer", content=b"{", headers={"content-type": "application/json"}
-    )
+    response = client.post(f"/v2/models/{NAME}/infer", content=b"{", headers={"content-type": "application/json"})
     assert response.status_code == 400 and response.json()["error"]["field"] == "body"

@@ -63,9 +63,7 @@ def server(tiny_model_path):
 def test_serves_over_tcp_and_shuts_down_gracefully(server):
     proc, url = server
     files = encode_frame(synthetic_frame())
-    response = httpx.post(
-        f"{url}/v1/perceive", **multipart(files), headers={"X-Request-ID": "tcp-1"}, timeout=10
-    )
+    response = httpx.post(f"{url}/v1/perceive", **multipart(files), headers={"X-Request-ID": "tcp-1"}, timeout=10)
     assert response.status_code == 200 and response.headers["x-request-id"] == "tcp-1"
     assert len(response.json()["objects"][0]["parts"]) == 4
     assert httpx.get(f"{url}/v2/models/tiny-fixture", timeout=5).json()["platform"] == "onnx"

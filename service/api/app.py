@@ -53,9 +53,7 @@ async def _load(state: ServiceState, loader: ModelLoader) -> None:
         _log.error("model failed to load", extra={"model": str(state.settings.model), "error": str(exc)})
         return
     state.set_model(model)
-    _log.info(
-        "model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version}
-    )
+    _log.info("model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version})
 
 
 def _validation_errors_as_400(schema: dict) -> None:
@@ -70,9 +68,7 @@ def _validation_errors_as_400(schema: dict) -> None:
                     "400",
                     {
                         "description": "Invalid request.",
-                        "content": {
-                            "application/json": {"schema": {"$ref": "#/components/schemas/ErrorResponse"}}
-                        },
+                        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorResponse"}}},
                     },
                 )
     components = schema["components"]["schemas"]
@@ -86,9 +82,7 @@ def _openapi(app: FastAPI) -> Callable[[], dict]:
 
     def openapi() -> dict:
         if app.openapi_schema is None:
-            schema = get_openapi(
-                title=app.title, version=app.version, description=app.description, routes=app.routes
-            )
+            schema = get_openapi(title=app.title, version=app.version, description=app.description, routes=app.routes)
             extra = PerceiveJSONRequest.model_json_schema(ref_template="#/components/schemas/{model}")
             components = schema.setdefault("components", {}).setdefault("schemas", {})
             components.update(extra.pop("$defs", {}))
@@ -101,9 +95,7 @@ def _openapi(app: FastAPI) -> Callable[[], dict]:
     return openapi
 
 
-def create_app(
-    settings: Settings | None = None, model: PartModel | None = None, loader: ModelLoader = load_model
-):
+def create_app(settings: Settings | None = None, model: PartModel | None = None, loader: ModelLoader = load_model):
     """The app. ``settings`` default to the ``PART_*`` environment; a given ``model`` is served at once
     (no loading, no lifespan needed), otherwise ``loader(settings)`` runs in a thread at startup."""
     settings = settings or Settings.from_env()
@@ -154,9 +146,7 @@ def configure_logging(level: str) -> None:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description="The part-perception app module.")
-    parser.add_argument(
-        "--write-openapi", metavar="PATH", required=True, help="write the OpenAPI document to PATH"
-    )
+    parser.add_argument("--write-openapi", metavar="PATH", required=True, help="write the OpenAPI document to PATH")
     args = parser.parse_args(argv)
     print(write_openapi(args.write_openapi))
 

@@ -123,11 +123,7 @@ class MicroBatcher:
             item, self._carry = self._carry, None
             return item
         try:
-            return (
-                self._queue.get(timeout=timeout)
-                if timeout is None or timeout > 0
-                else self._queue.get_nowait()
-            )
+            return self._queue.get(timeout=timeout) if timeout is None or timeout > 0 else self._queue.get_nowait()
         except queue.Empty:
             return None
 

@@ -29,9 +29,7 @@ class Metrics:
             buckets=_LATENCY_BUCKETS,
             registry=self.registry,
         )
-        self.in_flight = Gauge(
-            "part_http_requests_in_flight", "HTTP requests being served.", registry=self.registry
-        )
+        self.in_flight = Gauge("part_http_requests_in_flight", "HTTP requests being served.", registry=self.registry)
         self.batch_parts = Histogram(
             "part_batch_parts",
             "Parts (rows) per batched model call.",

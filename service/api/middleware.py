@@ -92,9 +92,7 @@ class RequestMiddleware:
             _log.exception("unhandled error", extra={"method": scope["method"], "path": scope["path"]})
             status = 500
             if not started:
-                response = error_response(
-                    500, None, "internal server error", headers={REQUEST_ID_HEADER: rid}
-                )
+                response = error_response(500, None, "internal server error", headers={REQUEST_ID_HEADER: rid})
                 await response(scope, receive, send)
         finally:
             seconds = time.perf_counter() - start

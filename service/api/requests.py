@@ -28,18 +28,10 @@ class PerceiveOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    fx: float = Field(
-        default=525.0, gt=0, le=_LIMIT, allow_inf_nan=False, description="Focal length x, pixels."
-    )
-    fy: float = Field(
-        default=525.0, gt=0, le=_LIMIT, allow_inf_nan=False, description="Focal length y, pixels."
-    )
-    cx: float = Field(
-        default=319.5, ge=-_LIMIT, le=_LIMIT, allow_inf_nan=False, description="Principal point x."
-    )
-    cy: float = Field(
-        default=239.5, ge=-_LIMIT, le=_LIMIT, allow_inf_nan=False, description="Principal point y."
-    )
+    fx: float = Field(default=525.0, gt=0, le=_LIMIT, allow_inf_nan=False, description="Focal length x, pixels.")
+    fy: float = Field(default=525.0, gt=0, le=_LIMIT, allow_inf_nan=False, description="Focal length y, pixels.")
+    cx: float = Field(default=319.5, ge=-_LIMIT, le=_LIMIT, allow_inf_nan=False, description="Principal point x.")
+    cy: float = Field(default=239.5, ge=-_LIMIT, le=_LIMIT, allow_inf_nan=False, description="Principal point y.")
     depth_scale: float = Field(
         default=DEFAULT_DEPTH_SCALE,
         gt=0,
@@ -53,9 +45,7 @@ class PerceiveOptions(BaseModel):
         description="Segment ids of each object, one list per object. Default: all segments form one object.",
         examples=[[[1, 2, 3], [4, 5]]],
     )
-    top_k: int = Field(
-        default=3, ge=1, le=len(FULL_PARTS), description="Full-part candidates listed per part."
-    )
+    top_k: int = Field(default=3, ge=1, le=len(FULL_PARTS), description="Full-part candidates listed per part.")
 
     def intrinsics(self) -> Intrinsics:
         return Intrinsics(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy)

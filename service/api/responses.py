@@ -16,9 +16,7 @@ class Liveness(BaseModel):
 
 class Readiness(BaseModel):
     status: Literal["ready", "loading", "failed"] = Field(examples=["ready"])
-    model: str | None = Field(
-        default=None, description="Name of the loaded model.", examples=["part-perception"]
-    )
+    model: str | None = Field(default=None, description="Name of the loaded model.", examples=["part-perception"])
     detail: str | None = Field(default=None, description="Why the model failed to load.", examples=[None])
 
 
@@ -42,9 +40,7 @@ class ModelDescription(BaseModel):
     name: str = Field(examples=["part-perception"])
     version: str = Field(examples=["1.0.0"])
     platform: Literal["onnx"] = "onnx"
-    channels: list[str] = Field(
-        description="Input channels in order.", examples=[["mask", "intensity", "depth"]]
-    )
+    channels: list[str] = Field(description="Input channels in order.", examples=[["mask", "intensity", "depth"]])
     inputs: list[TensorMetadata]
     outputs: list[TensorMetadata]
     labels: Labels

@@ -40,9 +40,7 @@ class Settings(BaseModel):
     )
     max_body_mb: float = Field(default=20.0, gt=0, le=1024, description="Largest request body, megabytes.")
     max_pixels: int = Field(default=4096 * 4096, ge=1, description="Largest image, pixels (width x height).")
-    threads: int = Field(
-        default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core)."
-    )
+    threads: int = Field(default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core).")
     preprocess_threads: int = Field(
         default=0, ge=0, le=256, description="Threads decoding and preprocessing frames (0 = one per core)."
     )

@@ -35,9 +35,7 @@ class ServiceState:
     def executor(self) -> ThreadPoolExecutor:
         """The decode/preprocess thread pool (made on first use, again after :meth:`close`)."""
         if self._executor is None:
-            self._executor = ThreadPoolExecutor(
-                self.settings.preprocess_pool_size, thread_name_prefix="part-prep"
-            )
+            self._executor = ThreadPoolExecutor(self.settings.preprocess_pool_size, thread_name_prefix="part-prep")
         return self._executor
 
     @property

@@ -37,9 +37,7 @@ async def live() -> Liveness:
         503: {
             "model": Readiness,
             "description": "The model is loading or failed to load.",
-            "content": {
-                "application/json": {"example": {"status": "loading", "model": None, "detail": None}}
-            },
+            "content": {"application/json": {"example": {"status": "loading", "model": None, "detail": None}}},
         },
     },
 )

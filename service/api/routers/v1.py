@@ -126,9 +126,7 @@ PERCEIVE_REQUEST_BODY = {
             },
             "application/json": {
                 "schema": {"$ref": "#/components/schemas/PerceiveJSONRequest"},
-                "examples": {
-                    "two-segments": {"summary": "A 24x24 frame with two segments", "value": EXAMPLE_FRAME}
-                },
+                "examples": {"two-segments": {"summary": "A 24x24 frame with two segments", "value": EXAMPLE_FRAME}},
             },
         },
     }
@@ -155,16 +153,12 @@ async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media == "multipart/form-data":
         limit = state.settings.max_body_bytes
-        async with request.form(
-            max_files=_MAX_FORM_FIELDS, max_fields=_MAX_FORM_FIELDS, max_part_size=limit
-        ) as form:
+        async with request.form(max_files=_MAX_FORM_FIELDS, max_fields=_MAX_FORM_FIELDS, max_part_size=limit) as form:
             return await parse_multipart(form)
     if media == "application/json":
         body = await request.body()
         return await asyncio.get_running_loop().run_in_executor(state.executor, parse_json, body)
-    raise ApiError(
-        415, "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}"
-    )
+    raise ApiError(415, "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}")
 
 
 @router.post(
@@ -199,9 +193,7 @@ async def perceive(request: Request) -> PerceptionResponse:
     batch = await state.batcher.submit(prepared.inputs)
     if not all(np.isfinite(v).all() for v in batch.outputs.values()):
         raise ApiError(422, "options", "the frame's values are outside the model's numeric range")
-    prepared.timings_ms.update(
-        receive=receive_ms, decode=decode_ms, queue=batch.queue_ms, model=batch.model_ms
-    )
+    prepared.timings_ms.update(receive=receive_ms, decode=decode_ms, queue=batch.queue_ms, model=batch.model_ms)
     response = perceiver.postprocess(prepared, batch.outputs, parsed.options.top_k)
     response.timings_ms["total"] = (time.perf_counter() - t0) * 1000
     for stage in ("decode", "preprocess", "queue", "model", "postprocess"):

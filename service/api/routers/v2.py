@@ -82,9 +82,7 @@ class InferRequest(BaseModel):
     id: str | None = None
     parameters: dict[str, Any] | None = None
     inputs: list[InferInputTensor] = Field(min_length=1)
-    outputs: list[RequestedOutput] | None = Field(
-        default=None, description="Outputs to return (default: all)."
-    )
+    outputs: list[RequestedOutput] | None = Field(default=None, description="Outputs to return (default: all).")
 
 
 class InferOutputTensor(BaseModel):
@@ -153,11 +151,7 @@ def _model(request: Request, name: str) -> PartModel:
     response_model=ServerMetadata,
     summary="Server metadata",
     responses={
-        200: {
-            "content": {
-                "application/json": {"example": {"name": SERVER_NAME, "version": "0.1.0", "extensions": []}}
-            }
-        }
+        200: {"content": {"application/json": {"example": {"name": SERVER_NAME, "version": "0.1.0", "extensions": []}}}}
     },
 )
 async def server_metadata() -> ServerMetadata:
@@ -198,9 +192,7 @@ async def server_ready(request: Request) -> ServerReady | JSONResponse:
 async def model_metadata(request: Request, name: str) -> ModelMetadataV2:
     model = _model(request, name)
     inputs, outputs = model_tensors(model)
-    return ModelMetadataV2(
-        name=model.metadata.name, versions=[model.metadata.version], inputs=inputs, outputs=outputs
-    )
+    return ModelMetadataV2(name=model.metadata.name, versions=[model.metadata.version], inputs=inputs, outputs=outputs)
 
 
 @router.get(
@@ -220,9 +212,7 @@ async def model_ready(request: Request, name: str) -> ModelReady:
 def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
     expected = [channels, CROP_SIZE, CROP_SIZE]
     if tensor.name != INPUT_NAME:
-        raise ApiError(
-            400, "inputs.0.name", f"unknown input {tensor.name!r}; the model's input is {INPUT_NAME!r}"
-        )
+        raise ApiError(400, "inputs.0.name", f"unknown input {tensor.name!r}; the model's input is {INPUT_NAME!r}")
     if tensor.datatype != "FP32":
         raise ApiError(400, "inputs.0.datatype", f"must be 'FP32', got {tensor.datatype!r}")
     if len(tensor.shape) != 4 or tensor.shape[1:] != expected or tensor.shape[0] < 1:
@@ -262,9 +252,7 @@ def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
         400: {
             "model": ErrorResponse,
             "description": "Bad tensor name, shape, datatype or data.",
-            "content": {
-                "application/json": {"example": error_example("inputs.0.shape", "must be [N, 6, 96, 96]")}
-            },
+            "content": {"application/json": {"example": error_example("inputs.0.shape", "must be [N, 6, 96, 96]")}},
         },
         **_NOT_FOUND,
     },
