@@ -86,8 +86,8 @@ class ModelMetadata:
             raise ModelError("model metadata 'mean' and 'scale' need one value per channel")
         if any(not s > 0 for s in self.scale):
             raise ModelError("model metadata 'scale' values must be positive")
-        if "full_part" not in self.heads or any(h not in HEADS for h in self.heads):
-            raise ModelError(f"model metadata 'heads' must include 'full_part' and be among {list(HEADS)}")
+        if not self.heads or any(h not in HEADS for h in self.heads):
+            raise ModelError(f"model metadata 'heads' must be a non-empty list of {list(HEADS)}")
         for key, expected in (
             ("classes", labels.CLASSES),
             ("full_parts", labels.FULL_PARTS),

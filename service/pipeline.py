@@ -16,7 +16,7 @@ import numpy as np
 
 from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, back_project, depth_to_metres
 from service.fusion import circular_mean_degrees, fuse_rotation_bins, part_weights, vote_object_class
-from service.model import PartModel
+from service.model import ModelError, PartModel
 from service.normals import estimate_normals
 from service.samples import crop_box, crop_object, normalise, part_inputs
 from service.schemas import (
@@ -130,6 +130,10 @@ class Perceiver:
     """
 
     def __init__(self, model: PartModel, min_pixels: int = MIN_PIXELS, min_depth_fraction: float = MIN_DEPTH_FRACTION):
+        if "full_part" not in model.metadata.heads:
+            raise ModelError(
+                f"the pipeline needs a model with a 'full_part' head, {model.path} has {model.metadata.heads}"
+            )
         self.model = model
         self.meta = model.metadata
         self.min_pixels = min_pixels

@@ -32,7 +32,8 @@ def test_metadata_roundtrip():
         ({"channels": '["mask", "colour", "depth", "normal_x", "normal_y", "normal_z"]'}, "channels"),
         ({"mean": "[0]"}, "mean"),
         ({"classes": '["a"]'}, "classes"),
-        ({"heads": '["object_class"]'}, "heads"),
+        ({"heads": "[]"}, "heads"),
+        ({"heads": '["colour"]'}, "heads"),
         ({"rotation": '{"mode": "binned", "bins": 35, "bin_width_degrees": 10}'}, "rotation"),
         ({"scale": "not json"}, "scale"),
     ],
@@ -63,3 +64,12 @@ def test_refuses_model_without_metadata(tmp_path):
     path = build_tiny_model(tmp_path / "bare.onnx", metadata_overrides={"part_perception.format": ""})
     with pytest.raises(ModelError):
         PartModel(path)
+
+
+def test_runner_serves_any_head_set_but_the_pipeline_needs_full_parts(tmp_path):
+    from service.pipeline import Perceiver
+
+    model = PartModel(build_tiny_model(tmp_path / "rot.onnx", channels=("mask",), heads=("rotation",)))
+    assert model.predict(np.zeros((2, 1, 96, 96), np.float32))["rotation"].shape == (2, 36)
+    with pytest.raises(ModelError, match="full_part"):
+        Perceiver(model)

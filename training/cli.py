@@ -199,5 +199,18 @@ def export(
     typer.echo(f"wrote {out}: {meta.name} {meta.version}, heads {meta.heads}, opset {model_opset(out)}")
 
 
+@app.command("experiments-report")
+def experiments_report(
+    runs: Path = typer.Option(Path("runs"), "--runs", help="Folder holding the exp-* run directories."),
+    best: Path = typer.Option(..., "--best", help="results.json of the shipped model's test evaluation."),
+    out: Path = typer.Option(..., "--out", help="Markdown file to write."),
+) -> None:
+    """The paper's experiments table: our figures beside the paper's."""
+    from training.experiments import experiments_report as report
+
+    out.write_text(report(runs, best))
+    typer.echo(f"wrote {out}")
+
+
 if __name__ == "__main__":
     app()

@@ -132,13 +132,15 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
         if head in outputs:
             cm = confusion_matrix(t[head], outputs[head].argmax(1), len(labels))
             results[head] = classification_summary(cm, labels)
-    full_pred = outputs["full_part"].argmax(1)
-    derived = {
-        "full_part_as_reduced": (np.asarray(FULL_TO_REDUCED), "reduced_part", REDUCED_PARTS),
-        "full_part_as_class": (np.asarray(FULL_TO_CLASS), "object_class", CLASSES),
-    }
-    for key, (mapping, target, labels) in derived.items():
-        results[key] = classification_summary(confusion_matrix(t[target], mapping[full_pred], len(labels)), labels)
+    has_full = "full_part" in outputs
+    if has_full:
+        full_pred = outputs["full_part"].argmax(1)
+        derived = {
+            "full_part_as_reduced": (np.asarray(FULL_TO_REDUCED), "reduced_part", REDUCED_PARTS),
+            "full_part_as_class": (np.asarray(FULL_TO_CLASS), "object_class", CLASSES),
+        }
+        for key, (mapping, target, labels) in derived.items():
+            results[key] = classification_summary(confusion_matrix(t[target], mapping[full_pred], len(labels)), labels)
 
     # objects: the part vote for the class (figure 8) and the fused rotation
     scenes, first = np.unique(ds.scene, return_index=True)
@@ -146,8 +148,11 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
     groups = np.split(order, np.searchsorted(ds.scene[order], scenes)[1:])
     voted, fused = np.empty(len(scenes), np.int64), np.empty(len(scenes))
     for k, rows in enumerate(groups):
-        weights = part_weights(ds.pixels[rows], outputs["full_part"][rows])
-        voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights)))
+        if has_full:
+            weights = part_weights(ds.pixels[rows], outputs["full_part"][rows])
+            voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights)))
+        else:  # without part probabilities, rotation is fused by evidence alone
+            weights = np.sqrt(ds.pixels[rows].astype(np.float64))
         if "rotation" in outputs:
             values = outputs["rotation"][rows]
             if rotation["mode"] == "regression":
@@ -156,7 +161,10 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
                 fused[k] = fuse_rotation_bins(values, weights)[0]
     object_class = t["object_class"][first]
     results["objects"] = len(scenes)
-    results["object_class_vote"] = classification_summary(confusion_matrix(object_class, voted, len(CLASSES)), CLASSES)
+    if has_full:
+        results["object_class_vote"] = classification_summary(
+            confusion_matrix(object_class, voted, len(CLASSES)), CLASSES
+        )
 
     if "rotation" in outputs:
         part_err = angular_error(decode_rotation(outputs["rotation"], rotation), t["rotation"])

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# The paper's experiments on our data: five short training runs, each evaluated on the test split
+# (instances never seen in training), then the table in models/experiments.md.
+#
+#   training/experiments.sh                     # EXP_MIN minutes and EXP_PARTS training parts per run
+#   DATA=data/paper EXP_MIN=6 training/experiments.sh
+#
+# Needs the dataset (part-train generate) and, for the best-model rows, the shipped model's evaluation.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PY:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
+DATA=${DATA:-data/paper}
+RUNS=${RUNS:-runs}
+EXP_MIN=${EXP_MIN:-6}
+EXP_PARTS=${EXP_PARTS:-40000}
+BEST=${BEST:-models/eval/results.json}
+
+run() {
+    local name=$1; shift
+    local dir="$RUNS/exp-$name"
+    printf '\n== %s (%s)\n' "$name" "$(date +%H:%M:%S)"
+    if [ ! -f "$dir/ckpt.pt" ]; then
+        "$PY" -m training.cli train --data "$DATA" --out "$dir" --time-limit-min "$EXP_MIN" \
+            --max-train-parts "$EXP_PARTS" --max-val-parts 4000 "$@"
+    fi
+    "$PY" -m training.cli export --checkpoint "$dir/ckpt.pt" --out "$dir/model.onnx" --name "exp-$name"
+    "$PY" -m training.cli evaluate --model "$dir/model.onnx" --data "$DATA" --split test --out "$dir/eval"
+}
+
+run class-intensity --inputs intensity --heads object_class
+run full-mask --inputs mask --heads full_part
+run reduced-mask --inputs mask --heads reduced_part
+run rotation-binned --inputs mask,intensity,depth,normals --heads rotation --rotation-mode binned
+run rotation-regression --inputs mask,intensity,depth,normals --heads rotation --rotation-mode regression
+
+"$PY" -m training.cli experiments-report --runs "$RUNS" --best "$BEST" --out models/experiments.md
