@@ -28,6 +28,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from service.camera import Intrinsics, back_project
+
 __all__ = ["estimate_normals"]
 
 #: Smoothing windows at or below this size (pixels) give no normal (PCL: ``smoothing > 2.0f``).
@@ -100,6 +102,40 @@ def estimate_normals(
         )
         out = normals[band.start + cv0 : band.stop + cv0, u0:u1]
         _oriented_normals(sum_x, sum_y, crop[band, cols], has_normal, out)
+    return normals
+
+
+def normals_in_box(
+    z: np.ndarray,
+    intrinsics: Intrinsics,
+    roi: tuple[int, int, int, int],
+    max_depth_change_factor: float = 0.02,
+    normal_smoothing_size: float = 10.0,
+) -> np.ndarray:
+    """Normals of a depth image inside ``roi`` only, back-projecting just the window they depend on.
+
+    ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading. ``roi``: (u0, v0, u1, v1)
+    half-open pixel box. Returns (H, W, 3) float32, equal to
+    ``estimate_normals(back_project(z, intrinsics), ..., roi=roi)`` (NaN outside ``roi``), without the
+    cost of back-projecting the whole frame. The service and the data engine both call this.
+    """
+    h, w = z.shape
+    u0, v0, u1, v1 = _check_roi(roi, w, h)
+    normals = np.full((h, w, 3), np.nan, dtype=np.float32)
+    z_roi = z[v0:v1, u0:u1]
+    if z_roi.size == 0 or not np.isfinite(z_roi).any():
+        return normals
+    # Enough context that no pixel of the ROI sees the window's edge: the widest smoothing window, the
+    # depth comparisons around it, and the ignored border estimate_normals keeps at an image's edge.
+    max_window = max(int(normal_smoothing_size + float(np.nanmax(z_roi)) / 10.0), 1)
+    pad = max_window + 3 + max(int(normal_smoothing_size), 1)
+    wu0, wv0, wu1, wv1 = max(u0 - pad, 0), max(v0 - pad, 0), min(u1 + pad, w), min(v1 + pad, h)
+    if wu1 - wu0 < 3 or wv1 - wv0 < 3:
+        return normals
+    shifted = Intrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx - wu0, intrinsics.cy - wv0)
+    points = back_project(np.ascontiguousarray(z[wv0:wv1, wu0:wu1]), shifted)
+    inner = (u0 - wu0, v0 - wv0, u1 - wu0, v1 - wv0)
+    normals[wv0:wv1, wu0:wu1] = estimate_normals(points, max_depth_change_factor, normal_smoothing_size, roi=inner)
     return normals
 
 

@@ -14,10 +14,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, back_project, depth_to_metres
+from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, depth_to_metres
 from service.fusion import circular_mean_degrees, fuse_rotation_bins, part_weights, vote_object_class
 from service.model import ModelError, PartModel
-from service.normals import estimate_normals
+from service.normals import normals_in_box
 from service.samples import crop_box, crop_object, normalise, part_inputs
 from service.schemas import (
     LabelProbability,
@@ -152,7 +152,6 @@ class Perceiver:
         unassigned = [i for i in pixels if i not in assigned]
 
         z = depth_to_metres(frame.depth, frame.depth_scale)
-        points = back_project(z, frame.intrinsics) if self.needs_normals else None
         h, w = frame.segments.shape
         has_depth = frame.depth > 0
         prepared_objects, raws, row = [], [], 0
@@ -161,7 +160,7 @@ class Perceiver:
             if self.needs_normals:
                 u0, v0, side = crop_box(object_mask)
                 roi = (max(u0, 0), max(v0, 0), min(u0 + side, w), min(v0 + side, h))
-                normals = estimate_normals(points, roi=roi)
+                normals = normals_in_box(z, frame.intrinsics, roi)
             else:
                 normals = np.zeros((h, w, 3), np.float32)
             parts = []

@@ -114,12 +114,12 @@ def crop_object(
 
     seg_win = _window(segments, box)
     obj_win = np.isin(seg_win, ids)
-    z_win = _window(np.where(np.isnan(z), 0, z).astype(np.float32), box)
-    valid = obj_win & (z_win > 0)
+    z_win = _window(z.astype(np.float32, copy=False), box)
+    valid = obj_win & (z_win > 0)  # NaN (no reading) compares False
     z_ref = float(np.median(z_win[valid])) if valid.any() else 0.0
     depth_rel = np.where(valid, z_win - z_ref, 0).astype(np.float32)
-    n_win = _window(np.nan_to_num(normals.astype(np.float32), nan=0.0), box)
-    n_win[~obj_win] = 0
+    n_win = _window(normals.astype(np.float32, copy=False), box)
+    n_win[~obj_win | np.isnan(n_win).any(axis=2)] = 0
 
     interp_dense = cv2.INTER_AREA if box[2] > CROP_SIZE else cv2.INTER_LINEAR
     dense = np.empty((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)

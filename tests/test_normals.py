@@ -297,3 +297,21 @@ def test_matches_pixel_by_pixel_reference():
         ok = defined(ours)
         assert ok.sum() > 200
         assert angle_deg(ours[ok], expected[ok]).max() < 0.05
+
+
+def test_normals_in_box_equals_the_full_frame_computation():
+    from service.camera import Intrinsics, back_project, depth_to_metres
+    from service.normals import normals_in_box
+    from tests.conftest import SAMPLE_NAMES, load_sample_frame
+
+    for name in SAMPLE_NAMES[:2]:
+        frame, _ = load_sample_frame(name)
+        z = depth_to_metres(frame.depth, frame.depth_scale)
+        rows, cols = np.nonzero(frame.segments)
+        for roi in [(cols.min(), rows.min(), cols.max() + 1, rows.max() + 1), (0, 0, 200, 480), (600, 400, 700, 500)]:
+            full = estimate_normals(back_project(z, frame.intrinsics), roi=roi)
+            boxed = normals_in_box(z, frame.intrinsics, roi)
+            assert np.array_equal(np.isnan(full), np.isnan(boxed))
+            assert np.nanmax(np.abs(full - boxed)) < 1e-5
+    empty = normals_in_box(np.full((10, 10), np.nan, np.float32), Intrinsics(), (0, 0, 10, 10))
+    assert np.isnan(empty).all()

@@ -42,9 +42,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from service.camera import back_project, depth_to_metres
+from service.camera import depth_to_metres
 from service.labels import CLASS_INDEX, CLASSES, FULL_PARTS
-from service.normals import estimate_normals
+from service.normals import normals_in_box
 from service.samples import CROP_SIZE, ObjectCrop, crop_object
 from training.kinect import KinectNoise, apply_noise
 from training.render import RenderedFrame, RenderTarget, SceneConfig, prepare, render, sample_scene
@@ -250,7 +250,7 @@ def make_scene(
     sample = SceneSample(frame, noisy, segments, labels, used, pixels={i: int(counts[i]) for i in ids})
     if with_crop:
         z = depth_to_metres(noisy)
-        normals = estimate_normals(back_project(z, frame.intrinsics), roi=object_roi(segments))
+        normals = normals_in_box(z, frame.intrinsics, object_roi(segments))
         sample.crop = crop_object(frame.intensity, z, normals, segments, ids)
     return sample
 
