@@ -65,6 +65,15 @@ def test_perfect_outputs_score_perfectly(synthetic_data):
     assert r["objects"] == len(np.unique(ds.scene))
 
 
+def test_models_without_full_parts_are_scored_on_what_they_have(synthetic_data):
+    ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
+    t = ds.targets
+    outputs = {"rotation": np.eye(36, dtype=np.float32)[t["rotation_bin"]]}
+    r = split_metrics(outputs, ds, BINNED)
+    assert "full_part" not in r and "object_class_vote" not in r
+    assert r["rotation"]["objects"]["share_under_10"] == 1.0
+
+
 def test_part_vote_follows_the_parts(synthetic_data):
     ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
     wrong_class = (np.asarray(FULL_TO_CLASS)[ds.targets["full_part"]] + 1) % len(CLASSES)

@@ -174,7 +174,8 @@ def evaluate(
         raise typer.BadParameter("give --data and/or --frames")
     if data is not None:
         r = evaluation.evaluate_split(model, data, split, out, threads=threads)
-        line = f"{split}: full part {r['full_part']['accuracy']:.3f}, vote {r['object_class_vote']['accuracy']:.3f}"
+        keys = ("full_part", "reduced_part", "object_class", "object_class_vote")
+        line = f"{split}: " + ", ".join(f"{k} {r[k]['accuracy']:.3f}" for k in keys if k in r)
         if "rotation" in r:
             line += f", rotation AUC {r['rotation']['parts']['auc']:.3f}"
         typer.echo(f"{line}, {r['samples_per_s']:.0f} parts/s -> {out / 'report.md'}")

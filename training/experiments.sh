@@ -24,7 +24,7 @@ run() {
         "$PY" -m training.cli train --data "$DATA" --out "$dir" --time-limit-min "$EXP_MIN" \
             --max-train-parts "$EXP_PARTS" --max-val-parts 4000 "$@"
     fi
-    "$PY" -m training.cli export --checkpoint "$dir/ckpt.pt" --out "$dir/model.onnx" --name "exp-$name"
+    "$PY" -m training.cli export --checkpoint "$dir/ckpt.pt" --out "$dir/model.onnx" --name "exp-$name" --version 1.0.0
     "$PY" -m training.cli evaluate --model "$dir/model.onnx" --data "$DATA" --split test --out "$dir/eval"
 }
 
