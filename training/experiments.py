@@ -56,7 +56,16 @@ def _load(path: Path) -> dict | None:
 
 def experiments_report(runs: Path, best_results: Path) -> str:
     """The Markdown table of ``EXPERIMENTS`` from ``runs/<run>/eval/results.json`` and the best model's results."""
-    lines = ["| experiment | ours | paper | run |", "|---|---:|---:|---|"]
+    lines = [
+        "# The paper's experiments on our data",
+        "",
+        "Each run is a short training by `training/experiments.sh` (one process, 2 threads; the time and",
+        "training-part budget it was given are in `EXP_MIN`/`EXP_PARTS`), evaluated on the test split:",
+        "instances never seen in training. Ours beside the paper's figures (Gressmann et al. 2017).",
+        "",
+        "| experiment | ours | paper | run |",
+        "|---|---:|---:|---|",
+    ]
     for title, run, key, paper in EXPERIMENTS:
         results = _load(runs / run / "eval" / "results.json")
         lines.append(f"| {title} | {_pct(measure(results, key) if results else None)} | {paper} | `{run}` |")

@@ -34,4 +34,10 @@ run reduced-mask --inputs mask --heads reduced_part
 run rotation-binned --inputs mask,intensity,depth,normals --heads rotation --rotation-mode binned
 run rotation-regression --inputs mask,intensity,depth,normals --heads rotation --rotation-mode regression
 
+mkdir -p models/experiments
+for dir in "$RUNS"/exp-*/eval; do
+    name=$(basename "$(dirname "$dir")")
+    cp "$dir/results.json" "models/experiments/$name.json"
+done
 "$PY" -m training.cli experiments-report --runs "$RUNS" --best "$BEST" --out models/experiments.md
+printf '\nProduced by `EXP_MIN=%s EXP_PARTS=%s DATA=%s training/experiments.sh`.\n' "$EXP_MIN" "$EXP_PARTS" "$DATA" >> models/experiments.md
