@@ -14,17 +14,19 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 PY=${PY:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
-DATA=${DATA:-data/parts}
+DATA=${DATA:-data/paper}
 RUN=${RUN:-runs/part-net}
 MODEL=${MODEL:-models/part-perception.onnx}
 NAME=${NAME:-part-perception}
 VERSION=${VERSION:-1.0.0}
 SCENES=${SCENES:-25000}
 SEED=${SEED:-0}
-TRAIN_MIN=${TRAIN_MIN:-45}
+TRAIN_MIN=${TRAIN_MIN:-40}
 EPOCHS=${EPOCHS:-30}
 LR=${LR:-1e-3}
 NPROC=${NPROC:-2}
+# Exported weights: "model" (the last epoch, as shipped) or "best_model" (lowest validation loss).
+WEIGHTS=${WEIGHTS:-model}
 COSEG=${COSEG:-../shared/data/coseg-sample}
 SAMPLE_FRAMES=${SAMPLE_FRAMES:-../shared/data/sample-frames}
 
@@ -53,7 +55,7 @@ else
 fi
 
 step "export $MODEL"
-"$PY" -m training.cli export --checkpoint "$RUN/ckpt.pt" --out "$MODEL" --name "$NAME" --version "$VERSION"
+"$PY" -m training.cli export --checkpoint "$RUN/ckpt.pt" --out "$MODEL" --name "$NAME" --version "$VERSION" --weights "$WEIGHTS"
 
 step "evaluate on the test split (instances never seen in training)"
 "$PY" -m training.cli evaluate --model "$MODEL" --data "$DATA" --split test --out "$RUN/eval"
