@@ -156,9 +156,9 @@ class Perceiver:
         has_depth = frame.depth > 0
         prepared_objects, raws, row = [], [], 0
         for group in groups:
-            object_mask = np.isin(frame.segments, group)
+            box = crop_box(np.isin(frame.segments, group))
             if self.needs_normals:
-                u0, v0, side = crop_box(object_mask)
+                u0, v0, side = box
                 roi = (max(u0, 0), max(v0, 0), min(u0 + side, w), min(v0 + side, h))
                 normals = normals_in_box(z, frame.intrinsics, roi)
             else:
@@ -183,7 +183,7 @@ class Perceiver:
                         continue
                 parts.append(_Part(sid, n, "classified", row=row))
                 row += 1
-            crop = crop_object(frame.intensity, z, normals, frame.segments, group)
+            crop = crop_object(frame.intensity, z, normals, frame.segments, group, box=box)
             keep = [k for k, p in enumerate(parts) if p.status == "classified"]
             if keep:
                 raws.append(part_inputs(crop, self.meta.channels)[keep])
@@ -209,6 +209,7 @@ class Perceiver:
             rows = np.array([p.row for p in parts if p.row is not None], dtype=np.int64)
             pix = np.array([p.pixels for p in parts if p.row is not None])
             weights = part_weights(pix, full[rows]) if rows.size else np.zeros(0)
+            weight_of_row = dict(zip(rows.tolist(), weights.tolist(), strict=True))
             part_results = []
             for p in parts:
                 if p.row is None:
@@ -243,7 +244,7 @@ class Perceiver:
                         reduced_label=r_label,
                         reduced_probability=r_prob,
                         top_k=[LabelProbability(label=meta.full_parts[i], probability=float(probs[i])) for i in order],
-                        weight=float(weights[int(np.flatnonzero(rows == p.row)[0])]),
+                        weight=weight_of_row[p.row],
                     )
                 )
             object_class = rot = None

@@ -99,18 +99,20 @@ def crop_object(
     normals: np.ndarray,
     segments: np.ndarray,
     segment_ids: Sequence[int],
+    box: tuple[int, int, int] | None = None,
 ) -> ObjectCrop:
     """Crop one object (the union of ``segment_ids``) out of a frame.
 
     ``intensity``: (H, W) uint8. ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading.
     ``normals``: (H, W, 3) float32 unit normals in the camera frame, NaN = undefined (only needed
-    inside the object's box). ``segments``: (H, W) integer segment ids, 0 = no object.
+    inside the object's box). ``segments``: (H, W) integer segment ids, 0 = no object. ``box``: the
+    object's :func:`crop_box`, when the caller already computed it.
     """
     ids = np.asarray(list(segment_ids), dtype=np.int64)
     if ids.size == 0:
         raise ValueError("an object needs at least one segment id")
-    object_full = np.isin(segments, ids)
-    box = crop_box(object_full)
+    if box is None:
+        box = crop_box(np.isin(segments, ids))
 
     seg_win = _window(segments, box)
     obj_win = np.isin(seg_win, ids)
