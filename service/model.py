@@ -117,15 +117,21 @@ class PartModel:
     """An ONNX part-classification model with its metadata, run through onnxruntime.
 
     ``intra_op_threads``/``inter_op_threads``: onnxruntime thread pools (0 = onnxruntime's default).
+    ``spinning``: let idle pool threads busy-wait for the next call (onnxruntime's default). A server turns
+    it off: spinning threads hold the cores for a while after every call, which halves the speed of the
+    decoding and preprocessing that share them.
     """
 
-    def __init__(self, path: str | Path, intra_op_threads: int = 0, inter_op_threads: int = 0):
+    def __init__(self, path: str | Path, intra_op_threads: int = 0, inter_op_threads: int = 0, spinning: bool = True):
         self.path = Path(path)
         if not self.path.is_file():
             raise ModelError(f"model file not found: {self.path}")
         options = ort.SessionOptions()
         options.intra_op_num_threads = intra_op_threads
         options.inter_op_num_threads = inter_op_threads
+        if not spinning:
+            options.add_session_config_entry("session.intra_op.allow_spinning", "0")
+            options.add_session_config_entry("session.inter_op.allow_spinning", "0")
         try:
             self.session = ort.InferenceSession(str(self.path), options, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises several unrelated types for unreadable files

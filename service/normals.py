@@ -30,7 +30,7 @@ import numpy as np
 
 from service.camera import Intrinsics, back_project
 
-__all__ = ["estimate_normals"]
+__all__ = ["estimate_normals", "normals_at"]
 
 #: Smoothing windows at or below this size (pixels) give no normal (PCL: ``smoothing > 2.0f``).
 _MIN_WINDOW = 2.0
@@ -105,38 +105,65 @@ def estimate_normals(
     return normals
 
 
-def normals_in_box(
+def normals_at(
     z: np.ndarray,
     intrinsics: Intrinsics,
-    roi: tuple[int, int, int, int],
+    rows: np.ndarray,
+    cols: np.ndarray,
     max_depth_change_factor: float = 0.02,
     normal_smoothing_size: float = 10.0,
 ) -> np.ndarray:
-    """Normals of a depth image inside ``roi`` only, back-projecting just the window they depend on.
+    """Normals of a depth image at the pixel grid ``rows`` x ``cols`` only (what a crop's nearest-neighbour
+    resize samples), back-projecting just the window they depend on.
 
-    ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading. ``roi``: (u0, v0, u1, v1)
-    half-open pixel box. Returns (H, W, 3) float32, equal to
-    ``estimate_normals(back_project(z, intrinsics), ..., roi=roi)`` (NaN outside ``roi``), without the
-    cost of back-projecting the whole frame. The service and the data engine both call this.
+    ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading. ``rows``, ``cols``: increasing
+    integer pixel rows and columns, which may lie outside the image. Returns (len(rows), len(cols), 3)
+    float32 unit normals in the camera frame, equal to ``estimate_normals(back_project(z, intrinsics), ...)``
+    at those pixels up to float rounding (every window is summed from a float64 integral image here), NaN
+    where that is NaN and outside the image. The service and the data engine both call this.
     """
+    rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
     h, w = z.shape
-    u0, v0, u1, v1 = _check_roi(roi, w, h)
-    normals = np.full((h, w, 3), np.nan, dtype=np.float32)
-    z_roi = z[v0:v1, u0:u1]
-    if z_roi.size == 0 or not np.isfinite(z_roi).any():
-        return normals
-    # Enough context that no pixel of the ROI sees the window's edge: the widest smoothing window, the
-    # depth comparisons around it, and the ignored border estimate_normals keeps at an image's edge.
-    max_window = max(int(normal_smoothing_size + float(np.nanmax(z_roi)) / 10.0), 1)
-    pad = max_window + 3 + max(int(normal_smoothing_size), 1)
-    wu0, wv0, wu1, wv1 = max(u0 - pad, 0), max(v0 - pad, 0), min(u1 + pad, w), min(v1 + pad, h)
-    if wu1 - wu0 < 3 or wv1 - wv0 < 3:
-        return normals
+    out = np.full((len(rows), len(cols), 3), np.nan, dtype=np.float32)
+    border = max(int(normal_smoothing_size), 1)  # estimate_normals' ignored image border
+    row_ok = np.flatnonzero((rows >= border) & (rows < h - border))
+    col_ok = np.flatnonzero((cols >= border) & (cols < w - border))
+    if row_ok.size == 0 or col_ok.size == 0:
+        return out
+    rv, cu = rows[row_ok], cols[col_ok]
+    z_roi = z[rv[0] : rv[-1] + 1, cu[0] : cu[-1] + 1]
+    if not np.isfinite(z_roi).any():
+        return out
+    # Context for the widest smoothing window (shifted by one pixel) and the depth comparisons around it.
+    pad = max(int(normal_smoothing_size + float(np.nanmax(z_roi)) / 10.0), 1) + 3
+    wv0, wu0 = max(int(rv[0]) - pad, 0), max(int(cu[0]) - pad, 0)
+    wv1, wu1 = min(int(rv[-1]) + 1 + pad, h), min(int(cu[-1]) + 1 + pad, w)
     shifted = Intrinsics(intrinsics.fx, intrinsics.fy, intrinsics.cx - wu0, intrinsics.cy - wv0)
-    points = back_project(np.ascontiguousarray(z[wv0:wv1, wu0:wu1]), shifted)
-    inner = (u0 - wu0, v0 - wv0, u1 - wu0, v1 - wv0)
-    normals[wv0:wv1, wu0:wu1] = estimate_normals(points, max_depth_change_factor, normal_smoothing_size, roi=inner)
-    return normals
+    crop = _sanitise(back_project(np.ascontiguousarray(z[wv0:wv1, wu0:wu1]), shifted))
+    zc = crop[..., 2]
+    distance = _edge_distance(np.ascontiguousarray(zc), np.float32(max_depth_change_factor))
+    grid_rows, grid_cols = rv - wv0, cu - wu0
+    grid = np.ix_(grid_rows, grid_cols)
+    sizes, has_normal = _window_sizes(distance[grid], zc[grid], np.float32(normal_smoothing_size))
+    if not has_normal.any():
+        return out
+
+    # Windows of the most common size as sums over grid rows and columns; the others one by one.
+    filled = crop.copy()
+    cv2.patchNaNs(filled, 0.0)
+    table = cv2.integral(filled, sdepth=cv2.CV_64F)
+    limits = (1, wv1 - wv0 - 1), (1, wu1 - wu0 - 1)
+    common = int(np.argmax(np.bincount(sizes[has_normal])))
+    sum_x, sum_y = _grid_window_sums(table, grid_rows, grid_cols, common, *limits)
+    vv, uu = np.nonzero(has_normal & (sizes != common))
+    if len(vv):
+        sum_x[vv, uu], sum_y[vv, uu] = _integral_window_sums(
+            table.reshape(-1, 3), table.shape[1], grid_rows[vv], grid_cols[uu], sizes[vv, uu], *limits
+        )
+    normals = np.empty_like(sum_x)
+    _oriented_normals(sum_x, sum_y, crop[grid], has_normal, normals)
+    out[np.ix_(row_ok, col_ok)] = normals
+    return out
 
 
 def _check_points(points: np.ndarray) -> np.ndarray:
@@ -250,20 +277,66 @@ def _gradient_sums(
     redo |= ~inside & (sizes > 0)
     vv, uu = np.nonzero(redo)
     if len(vv):
-        s = sizes[vv, uu]
-        top, left = vv + (r0 - s // 2), uu + (c0 - s // 2)
-        bottom, right = np.clip(top + s, row_lo, row_hi), np.clip(left + s, 1, gw - 1)
-        top, left = np.clip(top, row_lo, row_hi), np.clip(left, 1, gw - 1)
         table = cv2.integral(filled, sdepth=cv2.CV_64F).reshape(-1, 3)
-        stride = gw + 1
+        sum_x[vv, uu], sum_y[vv, uu] = _integral_window_sums(
+            table, gw + 1, vv + r0, uu + c0, sizes[vv, uu], (row_lo, row_hi), (1, gw - 1)
+        )
+    return sum_x, sum_y
 
-        def box_sum(t: np.ndarray, lf: np.ndarray, b: np.ndarray, rt: np.ndarray) -> np.ndarray:
-            corners = np.stack([b * stride + rt, t * stride + lf, t * stride + rt, b * stride + lf])
-            br, tl, tr, bl = np.take(table, corners, axis=0)
-            return (br + tl) - (tr + bl)
 
-        sum_x[vv, uu] = box_sum(top, left + 1, bottom, right + 1) - box_sum(top, left - 1, bottom, right - 1)
-        sum_y[vv, uu] = box_sum(top + 1, left, bottom + 1, right) - box_sum(top - 1, left, bottom - 1, right)
+def _grid_window_sums(
+    table: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    size: int,
+    row_limits: tuple[int, int],
+    col_limits: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_integral_window_sums` of windows of one ``size`` centred on the grid ``rows`` x ``cols``,
+    (len(rows), len(cols), 3) float32 each; ``table``: the (R + 1, C + 1, 3) float64 integral image.
+
+    A window's rows depend on its grid row only and its columns on its grid column only, so the box sums
+    are differences of integral-image rows gathered once per grid row, then sampled per grid column.
+    """
+    top = np.clip(rows - size // 2, *row_limits)
+    bottom = np.clip(rows - size // 2 + size, *row_limits)
+    left = np.clip(cols - size // 2, *col_limits)
+    right = np.clip(cols - size // 2 + size, *col_limits)
+    rows_x = table[bottom] - table[top]  # (len(rows), C + 1, 3): column sums over each window's rows
+    sum_x = (rows_x[:, right + 1] - rows_x[:, left + 1]) - (rows_x[:, right - 1] - rows_x[:, left - 1])
+    rows_y = (table[bottom + 1] - table[top + 1]) - (table[bottom - 1] - table[top - 1])
+    sum_y = rows_y[:, right] - rows_y[:, left]
+    return sum_x.astype(np.float32), sum_y.astype(np.float32)
+
+
+def _integral_window_sums(
+    table: np.ndarray,
+    stride: int,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    sizes: np.ndarray,
+    row_limits: tuple[int, int],
+    col_limits: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray]:
+    """PCL's horizontal and vertical difference sums (N, 3) float64 of windows from an integral image.
+
+    ``table``: (R + 1) * ``stride`` rows of 3 values, the flattened float64 ``cv2.integral`` of the
+    NaN-patched points (R rows, ``stride - 1`` columns). ``rows``, ``cols``: (N,) window centres; ``sizes``:
+    (N,) window sizes; the window of size s at (v, u) spans rows [v - s//2, v - s//2 + s) and the same
+    columns, clipped to ``row_limits`` and ``col_limits`` (half-open), outside which the differences are 0.
+    Each sum telescopes into the difference of two box sums shifted by one pixel (see ``_gradient_sums``).
+    """
+    top, left = rows - sizes // 2, cols - sizes // 2
+    bottom, right = np.clip(top + sizes, *row_limits), np.clip(left + sizes, *col_limits)
+    top, left = np.clip(top, *row_limits), np.clip(left, *col_limits)
+
+    def box_sum(t: np.ndarray, lf: np.ndarray, b: np.ndarray, rt: np.ndarray) -> np.ndarray:
+        corners = np.stack([b * stride + rt, t * stride + lf, t * stride + rt, b * stride + lf])
+        br, tl, tr, bl = np.take(table, corners, axis=0)
+        return (br + tl) - (tr + bl)
+
+    sum_x = box_sum(top, left + 1, bottom, right + 1) - box_sum(top, left - 1, bottom, right - 1)
+    sum_y = box_sum(top + 1, left, bottom + 1, right) - box_sum(top - 1, left, bottom - 1, right)
     return sum_x, sum_y
 
 

@@ -17,8 +17,7 @@ import numpy as np
 from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, depth_to_metres
 from service.fusion import circular_mean_degrees, fuse_rotation_bins, part_weights, vote_object_class
 from service.model import ModelError, PartModel
-from service.normals import normals_in_box
-from service.samples import crop_box, crop_object, normalise, part_inputs
+from service.samples import crop_object, normalise, part_inputs, square_box
 from service.schemas import (
     LabelProbability,
     ModelInfo,
@@ -92,6 +91,8 @@ def _check_frame(frame: Frame) -> None:
         raise FrameError(
             "depth", f"must be at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels, got {frame.depth.shape[::-1]}"
         )
+    if not np.issubdtype(frame.segments.dtype, np.integer) or (frame.segments.size and frame.segments.min() < 0):
+        raise FrameError("segments", "must hold non-negative integer segment ids")
     if not frame.depth_scale > 0:
         raise FrameError("options.depth_scale", "must be positive")
 
@@ -145,24 +146,25 @@ class Perceiver:
         """Validate the frame, compute normals inside each object's box, crop, and normalise."""
         t0 = time.perf_counter()
         _check_frame(frame)
-        ids, counts = np.unique(frame.segments, return_counts=True)
-        pixels = {int(i): int(n) for i, n in zip(ids, counts, strict=True) if i != 0}
+        # Everything per segment from the object pixels alone (most of a frame is background).
+        h, w = frame.segments.shape
+        where = np.flatnonzero(frame.segments)
+        ids_at = frame.segments.ravel()[where]
+        counts = np.bincount(ids_at)
+        pixels = {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
         groups = group_objects(list(pixels), objects)
         assigned = {i for g in groups for i in g}
         unassigned = [i for i in pixels if i not in assigned]
 
         z = depth_to_metres(frame.depth, frame.depth_scale)
-        h, w = frame.segments.shape
-        has_depth = frame.depth > 0
+        if self.needs_depth:
+            with_depth = np.bincount(ids_at[frame.depth.ravel()[where] > 0], minlength=len(counts))
         prepared_objects, raws, row = [], [], 0
         for group in groups:
-            box = crop_box(np.isin(frame.segments, group))
-            if self.needs_normals:
-                u0, v0, side = box
-                roi = (max(u0, 0), max(v0, 0), min(u0 + side, w), min(v0 + side, h))
-                normals = normals_in_box(z, frame.intrinsics, roi)
-            else:
-                normals = np.zeros((h, w, 3), np.float32)
+            member = np.zeros(len(counts), dtype=bool)
+            member[group] = True
+            rows, cols = np.divmod(where[member[ids_at]], w)
+            box = square_box(int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1)
             parts = []
             for sid in group:
                 n = pixels[sid]
@@ -170,7 +172,7 @@ class Perceiver:
                     parts.append(_Part(sid, n, "too_small", f"segment has {n} pixels, fewer than {self.min_pixels}"))
                     continue
                 if self.needs_depth:
-                    share = float(has_depth[frame.segments == sid].mean())
+                    share = with_depth[sid] / n
                     if share < self.min_depth_fraction:
                         parts.append(
                             _Part(
@@ -183,7 +185,9 @@ class Perceiver:
                         continue
                 parts.append(_Part(sid, n, "classified", row=row))
                 row += 1
-            crop = crop_object(frame.intensity, z, normals, frame.segments, group, box=box)
+            crop = crop_object(
+                frame.intensity, z, frame.segments, group, frame.intrinsics, box=box, normals=self.needs_normals
+            )
             keep = [k for k, p in enumerate(parts) if p.status == "classified"]
             if keep:
                 raws.append(part_inputs(crop, self.meta.channels)[keep])

@@ -21,6 +21,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from service.camera import Intrinsics
+from service.normals import normals_at
+
 CROP_SIZE = 96
 #: Margin added on each side of the object's bounding box, as a fraction of its longer side.
 CROP_MARGIN = 0.1
@@ -69,7 +72,11 @@ def crop_box(object_mask: np.ndarray, margin: float = CROP_MARGIN) -> tuple[int,
     cols = np.flatnonzero(object_mask.any(axis=0))
     if rows.size == 0:
         raise ValueError("the object has no pixels")
-    v_lo, v_hi, u_lo, u_hi = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    return square_box(int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1, margin)
+
+
+def square_box(v_lo: int, v_hi: int, u_lo: int, u_hi: int, margin: float = CROP_MARGIN) -> tuple[int, int, int]:
+    """:func:`crop_box` of an object whose pixels span rows [v_lo, v_hi) and columns [u_lo, u_hi)."""
     side = max(v_hi - v_lo, u_hi - u_lo)
     side = max(int(np.ceil(side * (1 + 2 * margin))), 1)
     u0 = int((u_lo + u_hi - side) // 2)
@@ -93,45 +100,58 @@ def _resize(image: np.ndarray, interpolation: int) -> np.ndarray:
     return cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=interpolation)
 
 
+def nearest_index(side: int) -> np.ndarray:
+    """(CROP_SIZE,) window pixel each crop pixel samples, as ``cv2.resize`` with ``INTER_NEAREST`` picks it
+    (``min(floor(x / (CROP_SIZE / side)), side - 1)``), so sampling equals that resize bit for bit."""
+    step = 1.0 / (CROP_SIZE / side)
+    return np.minimum(np.floor(np.arange(CROP_SIZE) * step).astype(np.int64), side - 1)
+
+
 def crop_object(
     intensity: np.ndarray,
     z: np.ndarray,
-    normals: np.ndarray,
     segments: np.ndarray,
     segment_ids: Sequence[int],
+    intrinsics: Intrinsics,
     box: tuple[int, int, int] | None = None,
+    normals: bool = True,
 ) -> ObjectCrop:
     """Crop one object (the union of ``segment_ids``) out of a frame.
 
     ``intensity``: (H, W) uint8. ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading.
-    ``normals``: (H, W, 3) float32 unit normals in the camera frame, NaN = undefined (only needed
-    inside the object's box). ``segments``: (H, W) integer segment ids, 0 = no object. ``box``: the
-    object's :func:`crop_box`, when the caller already computed it.
+    ``segments``: (H, W) integer segment ids, 0 = no object. ``intrinsics``: the camera's (pixels).
+    ``box``: the object's :func:`crop_box`, when the caller already computed it. ``normals``: compute the
+    normal channels (:func:`service.normals.normals_at`, only at the pixels the crop samples); False
+    leaves them 0, for models that do not read them.
     """
     ids = np.asarray(list(segment_ids), dtype=np.int64)
     if ids.size == 0:
         raise ValueError("an object needs at least one segment id")
     if box is None:
         box = crop_box(np.isin(segments, ids))
+    u0, v0, side = box
+    index = nearest_index(side)
+    sample = np.ix_(index, index)
 
     seg_win = _window(segments, box)
     obj_win = np.isin(seg_win, ids)
     z_win = _window(z.astype(np.float32, copy=False), box)
     valid = obj_win & (z_win > 0)  # NaN (no reading) compares False
     z_ref = float(np.median(z_win[valid])) if valid.any() else 0.0
-    depth_rel = np.where(valid, z_win - z_ref, 0).astype(np.float32)
-    n_win = _window(normals.astype(np.float32, copy=False), box)
-    n_win[~obj_win | np.isnan(n_win).any(axis=2)] = 0
+    obj_sampled = obj_win[sample]
 
-    interp_dense = cv2.INTER_AREA if box[2] > CROP_SIZE else cv2.INTER_LINEAR
-    dense = np.empty((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
+    interp_dense = cv2.INTER_AREA if side > CROP_SIZE else cv2.INTER_LINEAR
+    dense = np.zeros((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
     dense[0] = _resize(_window(intensity, box).astype(np.float32) / 255.0, interp_dense)
-    dense[1] = _resize(depth_rel, cv2.INTER_NEAREST)
-    dense[2:5] = _resize(n_win, cv2.INTER_NEAREST).transpose(2, 0, 1)
+    np.subtract(z_win[sample], np.float32(z_ref), out=dense[1], where=valid[sample])
+    if normals:
+        n = normals_at(z, intrinsics, v0 + index, u0 + index)
+        n[~obj_sampled | np.isnan(n).any(axis=2)] = 0
+        dense[2:5] = n.transpose(2, 0, 1)
 
     # Area-resized part masks keep every part visible, down to a one-pixel segment.
     part_masks = np.stack([_resize((seg_win == i).astype(np.float32), cv2.INTER_AREA) > 0 for i in ids])
-    object_mask = _resize(obj_win.astype(np.uint8), cv2.INTER_NEAREST).astype(bool) | part_masks.any(axis=0)
+    object_mask = obj_sampled | part_masks.any(axis=0)
     return ObjectCrop(dense=dense, object_mask=object_mask, part_masks=part_masks, segment_ids=ids, box=box)
 
 

@@ -299,19 +299,34 @@ def test_matches_pixel_by_pixel_reference():
         assert angle_deg(ours[ok], expected[ok]).max() < 0.05
 
 
-def test_normals_in_box_equals_the_full_frame_computation():
+def test_normals_at_equals_the_full_frame_computation_at_the_grid():
     from service.camera import Intrinsics, back_project, depth_to_metres
-    from service.normals import normals_in_box
+    from service.normals import normals_at
+    from service.samples import nearest_index
     from tests.conftest import SAMPLE_NAMES, load_sample_frame
 
-    for name in SAMPLE_NAMES[:2]:
+    for name in SAMPLE_NAMES[:3]:
         frame, _ = load_sample_frame(name)
         z = depth_to_metres(frame.depth, frame.depth_scale)
+        full = estimate_normals(back_project(z, frame.intrinsics))
         rows, cols = np.nonzero(frame.segments)
-        for roi in [(cols.min(), rows.min(), cols.max() + 1, rows.max() + 1), (0, 0, 200, 480), (600, 400, 700, 500)]:
-            full = estimate_normals(back_project(z, frame.intrinsics), roi=roi)
-            boxed = normals_in_box(z, frame.intrinsics, roi)
-            assert np.array_equal(np.isnan(full), np.isnan(boxed))
-            assert np.nanmax(np.abs(full - boxed)) < 1e-5
-    empty = normals_in_box(np.full((10, 10), np.nan, np.float32), Intrinsics(), (0, 0, 10, 10))
-    assert np.isnan(empty).all()
+        # The object's grid as a crop samples it, one past the image's corner, and an upsampled small box.
+        grids = [
+            (
+                rows.min() - 20 + nearest_index(int(np.ptp(rows)) + 40),
+                cols.min() - 20 + nearest_index(int(np.ptp(rows)) + 40),
+            ),
+            (np.arange(-30, 66) * 5 + 300, np.arange(-30, 66) * 7 + 300),
+            (rows.min() + nearest_index(40), cols.min() + nearest_index(40)),
+        ]
+        for grid_rows, grid_cols in grids:
+            ours = normals_at(z, frame.intrinsics, grid_rows, grid_cols)
+            inside_r = (grid_rows >= 0) & (grid_rows < z.shape[0])
+            inside_c = (grid_cols >= 0) & (grid_cols < z.shape[1])
+            expected = np.full_like(ours, np.nan)
+            expected[np.ix_(inside_r, inside_c)] = full[np.ix_(grid_rows[inside_r], grid_cols[inside_c])]
+            assert np.array_equal(np.isnan(ours), np.isnan(expected))
+            assert (~np.isnan(ours[..., 0])).sum() > 100
+            assert np.nanmax(np.abs(ours - expected)) < 1e-5
+    empty = normals_at(np.full((10, 10), np.nan, np.float32), Intrinsics(), np.arange(10), np.arange(10))
+    assert empty.shape == (10, 10, 3) and np.isnan(empty).all()

@@ -1,6 +1,8 @@
+import cv2
 import numpy as np
 import pytest
 
+from service.camera import Intrinsics
 from service.samples import (
     CHANNELS,
     CROP_SIZE,
@@ -8,6 +10,7 @@ from service.samples import (
     crop_box,
     crop_object,
     expand_channels,
+    nearest_index,
     normalise,
     part_inputs,
 )
@@ -18,17 +21,15 @@ H, W = 480, 640
 def _frame(segments):
     rng = np.random.default_rng(0)
     intensity = rng.integers(0, 256, (H, W), dtype=np.uint8)
-    z = np.full((H, W), 1.5, np.float32)
-    normals = np.zeros((H, W, 3), np.float32)
-    normals[..., 2] = -1
-    return intensity, z, normals, segments
+    z = np.full((H, W), 1.5, np.float32)  # a wall facing the camera: normals (0, 0, -1)
+    return intensity, z, segments
 
 
 def test_shapes_dtype_and_mask_values():
     seg = np.zeros((H, W), np.int32)
     seg[100:200, 200:260] = 4
     seg[200:300, 200:260] = 7
-    crop = crop_object(*_frame(seg), [4, 7])
+    crop = crop_object(*_frame(seg), [4, 7], Intrinsics())
     x = part_inputs(crop, CHANNELS)
     assert x.shape == (2, len(CHANNELS), CROP_SIZE, CROP_SIZE) and x.dtype == np.float32
     for k in range(2):
@@ -37,10 +38,10 @@ def test_shapes_dtype_and_mask_values():
     rows0 = np.flatnonzero((x[0, 0] == 2).any(axis=1))
     rows1 = np.flatnonzero((x[1, 0] == 2).any(axis=1))
     assert rows0.mean() < rows1.mean()
-    # Depth relative to the object: flat object -> 0; normals copied inside the object only.
+    # Depth relative to the object: flat object -> 0; normals inside the object only.
     assert np.allclose(x[:, 2], 0)
     nz = x[0, 5]
-    assert np.all(nz[x[0, 0] > 0] == -1) and np.all(nz[x[0, 0] == 0] == 0)
+    assert np.allclose(nz[x[0, 0] > 0], -1) and np.all(nz[x[0, 0] == 0] == 0)
 
 
 def test_crop_is_square_and_centred_with_margin():
@@ -55,8 +56,7 @@ def test_part_touching_the_border_is_padded():
     seg = np.zeros((H, W), np.int32)
     seg[0:50, 0:40] = 1
     seg[50:120, 0:40] = 2
-    intensity, z, normals, _ = _frame(seg)
-    crop = crop_object(intensity, z, normals, seg, [1, 2])
+    crop = crop_object(*_frame(seg), [1, 2], Intrinsics())
     assert crop.box[0] < 0 and crop.box[1] < 0
     x = part_inputs(crop, ("mask", "intensity"))
     assert (x[0, 0] == 2).any() and (x[1, 0] == 2).any()
@@ -67,7 +67,7 @@ def test_one_pixel_part_stays_visible():
     seg = np.zeros((H, W), np.int32)
     seg[50:450, 100:500] = 1
     seg[300, 300] = 2
-    crop = crop_object(*_frame(seg), [1, 2])
+    crop = crop_object(*_frame(seg), [1, 2], Intrinsics())
     x = part_inputs(crop, ("mask",))
     assert (x[1, 0] == 2).sum() >= 1
     assert (x[0, 0] == 2).sum() > 1000
@@ -76,7 +76,7 @@ def test_one_pixel_part_stays_visible():
 def test_single_part_object():
     seg = np.zeros((H, W), np.int32)
     seg[200:260, 300:320] = 9
-    x = part_inputs(crop_object(*_frame(seg), [9]), CHANNELS)
+    x = part_inputs(crop_object(*_frame(seg), [9], Intrinsics()), CHANNELS)
     assert x.shape[0] == 1
     assert set(np.unique(x[0, 0])) == {0.0, 2.0}
 
@@ -84,19 +84,21 @@ def test_single_part_object():
 def test_missing_depth_and_nan_normals_become_zero():
     seg = np.zeros((H, W), np.int32)
     seg[200:300, 300:400] = 1
-    intensity, z, normals, _ = _frame(seg)
+    intensity, z, _ = _frame(seg)
     z[200:300, 300:350] = np.nan
     z[200:300, 350:400] = 2.0
-    normals[200:250] = np.nan
-    x = part_inputs(crop_object(intensity, z, normals, seg, [1]), CHANNELS)
+    x = part_inputs(crop_object(intensity, z, seg, [1], Intrinsics()), CHANNELS)
     assert np.isfinite(x).all()
     assert np.isclose(x[0, 2].max(), 0.0)  # the only valid depth is the median itself
+    no_depth = (x[0, 0] == 2) & (np.arange(CROP_SIZE) < CROP_SIZE // 2)[None, :]  # the left half has no depth
+    assert no_depth.any() and np.all(x[0, 3:6][:, no_depth] == 0)
+    assert np.all(x[0, 5][x[0, 0] == 2] <= 0)  # facing the camera where defined
 
 
 def test_empty_object_raises():
     seg = np.zeros((H, W), np.int32)
     with pytest.raises(ValueError):
-        crop_object(*_frame(seg), [1])
+        crop_object(*_frame(seg), [1], Intrinsics())
 
 
 def test_statistics_map_into_unit_range():
@@ -113,3 +115,11 @@ def test_expand_channels():
     assert expand_channels(["normals", "mask"]) == ("mask", "normal_x", "normal_y", "normal_z")
     with pytest.raises(ValueError, match="unknown"):
         expand_channels(["colour"])
+
+
+@pytest.mark.parametrize("side", [1, 2, 7, 50, 95, 96, 97, 100, 191, 192, 288, 289, 479, 640, 1000])
+def test_nearest_index_samples_as_cv2_nearest_resize(side):
+    image = np.arange(side * side, dtype=np.float32).reshape(side, side)
+    resized = cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_NEAREST)
+    index = nearest_index(side)
+    assert np.array_equal(image[np.ix_(index, index)], resized)

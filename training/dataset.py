@@ -44,7 +44,6 @@ import numpy as np
 
 from service.camera import depth_to_metres
 from service.labels import CLASS_INDEX, CLASSES, FULL_PARTS
-from service.normals import normals_in_box
 from service.samples import CROP_SIZE, ObjectCrop, crop_object
 from training.kinect import KinectNoise, apply_noise
 from training.render import RenderedFrame, RenderTarget, SceneConfig, prepare, render, sample_scene
@@ -59,8 +58,6 @@ VAL_FRACTION = 0.05
 TEST_INSTANCE_FRACTION = 0.2
 INSTANCES_PER_CLASS = 120
 _SPLIT_CODE = {"train": 0, "val": 1, "test": 2}
-#: Pixels added around the object's box for normal estimation (the crop's margin and the normal window).
-_NORMAL_ROI_MARGIN = 24
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 
@@ -209,19 +206,6 @@ class TargetCache:
         return target
 
 
-def object_roi(segments: np.ndarray, margin: int = _NORMAL_ROI_MARGIN) -> tuple[int, int, int, int]:
-    """(u0, v0, u1, v1) half-open pixel box around the non-zero segments, plus ``margin`` pixels."""
-    rows = np.flatnonzero(segments.any(axis=1))
-    cols = np.flatnonzero(segments.any(axis=0))
-    h, w = segments.shape
-    return (
-        max(int(cols[0]) - margin, 0),
-        max(int(rows[0]) - margin, 0),
-        min(int(cols[-1]) + 1 + margin, w),
-        min(int(rows[-1]) + 1 + margin, h),
-    )
-
-
 def make_scene(
     target: RenderTarget,
     seed: int,
@@ -250,8 +234,7 @@ def make_scene(
     sample = SceneSample(frame, noisy, segments, labels, used, pixels={i: int(counts[i]) for i in ids})
     if with_crop:
         z = depth_to_metres(noisy)
-        normals = normals_in_box(z, frame.intrinsics, object_roi(segments))
-        sample.crop = crop_object(frame.intensity, z, normals, segments, ids)
+        sample.crop = crop_object(frame.intensity, z, segments, ids, frame.intrinsics)
     return sample
 
 

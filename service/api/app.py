@@ -42,7 +42,7 @@ ModelLoader = Callable[[Settings], PartModel]
 
 def load_model(settings: Settings) -> PartModel:
     """The default loader: ``settings.model`` with ``settings.threads`` onnxruntime threads."""
-    return PartModel(settings.model, intra_op_threads=settings.threads)
+    return PartModel(settings.model, intra_op_threads=settings.threads, spinning=False)
 
 
 async def _load(state: ServiceState, loader: ModelLoader) -> None:

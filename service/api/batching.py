@@ -1,9 +1,11 @@
 """Micro-batching of model calls across concurrent requests.
 
 Requests submit their prepared inputs (N, C, 96, 96); one worker thread takes the first waiting
-request, gathers others that are already waiting or arrive within ``max_delay_ms`` (up to
+request, gathers others that are already waiting or, while other requests are announced (being
+decoded and preprocessed, see :meth:`MicroBatcher.announce`), arrive within ``max_delay_ms`` (up to
 ``max_batch`` rows), runs one ``predict`` on the concatenation and hands each request its slice of
-the outputs. While a batch runs, new requests queue, so under load batches grow without extra delay.
+the outputs. A lone request therefore never waits for company that is not coming. While a batch
+runs, new requests queue, so under load batches grow without extra delay.
 A request larger than ``max_batch`` rows runs alone, never split: all parts of a frame share one call.
 
 The worker is a plain thread that resolves each request's asyncio future on the request's own event
@@ -17,7 +19,7 @@ import contextlib
 import queue
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -88,6 +90,7 @@ class MicroBatcher:
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
         self._closed = False
+        self._announced = 0
 
     def _ensure_started(self) -> None:
         with self._lock:
@@ -96,6 +99,18 @@ class MicroBatcher:
             if self._thread is None:
                 self._thread = threading.Thread(target=self._run, name="part-batcher", daemon=True)
                 self._thread.start()
+
+    @contextlib.contextmanager
+    def announce(self) -> Iterator[None]:
+        """Mark a request on its way to :meth:`submit` (while its frame is prepared): batches wait up to
+        ``max_delay_ms`` for more requests only while some are announced."""
+        with self._lock:
+            self._announced += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._announced -= 1
 
     async def submit(self, inputs: np.ndarray) -> BatchResult:
         """Queue ``inputs`` for the next batch and wait for its outputs (raises what ``predict`` raised)."""
@@ -135,7 +150,7 @@ class MicroBatcher:
             batch, rows = [first], first.rows
             deadline = time.perf_counter() + self.max_delay
             while rows < self.max_batch:
-                item = self._next(deadline - time.perf_counter())
+                item = self._next(deadline - time.perf_counter() if self._announced else 0)
                 if item is None:
                     break
                 if item is _STOP or rows + item.rows > self.max_batch:

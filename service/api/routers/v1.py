@@ -1,7 +1,8 @@
 """``POST /v1/perceive`` (multipart or JSON) and ``GET /v1/model``.
 
-A perceive request: body parsing on the event loop, decoding and preprocessing in the thread pool,
-the model call through the micro-batcher, postprocessing, with each stage's time in ``timings_ms``.
+A perceive request: body parsing on the event loop, decoding (the three images side by side) and
+preprocessing in the thread pool, the model call through the micro-batcher, postprocessing, with each
+stage's time in ``timings_ms``.
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from service.api.requests import PerceiveInput, parse_json, parse_multipart
 from service.api.responses import ModelDescription, describe_model
 from service.api.state import ServiceState, get_state
 from service.imaging import decode_depth, decode_intensity, decode_segments
-from service.pipeline import Frame, Perceiver, Prepared
+from service.pipeline import Frame
 from service.schemas import PerceptionResponse
 
 router = APIRouter(prefix="/v1", tags=["v1"])
@@ -136,17 +137,21 @@ PERCEIVE_REQUEST_BODY = {
 _MAX_FORM_FIELDS = 8
 
 
-def _prepare(perceiver: Perceiver, parsed: PerceiveInput, max_pixels: int) -> tuple[Prepared, float]:
-    """Decode the images and preprocess the frame (runs in the thread pool); returns (prepared, decode ms)."""
-    t0 = time.perf_counter()
-    intensity = decode_intensity(parsed.rgb, max_pixels)
-    depth = decode_depth(parsed.depth, max_pixels)
-    segments = decode_segments(parsed.segments, max_pixels)
-    decode_ms = (time.perf_counter() - t0) * 1000
+async def _decode(state: ServiceState, parsed: PerceiveInput) -> Frame:
+    """Decode the three images side by side in the thread pool (the first bad field in form order wins)."""
+    loop = asyncio.get_running_loop()
+    limit = state.settings.max_pixels
+    decoded = await asyncio.gather(
+        loop.run_in_executor(state.executor, decode_intensity, parsed.rgb, limit),
+        loop.run_in_executor(state.executor, decode_depth, parsed.depth, limit),
+        loop.run_in_executor(state.executor, decode_segments, parsed.segments, limit),
+        return_exceptions=True,
+    )
+    for result in decoded:
+        if isinstance(result, BaseException):
+            raise result
     options = parsed.options
-    frame = Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale)
-    prepared = perceiver.preprocess(frame, options.objects)
-    return prepared, decode_ms
+    return Frame(*decoded, options.intrinsics(), options.depth_scale)
 
 
 async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
@@ -186,10 +191,12 @@ async def perceive(request: Request) -> PerceptionResponse:
     perceiver = state.require_ready()
     parsed = await _read_request(request, state)
     receive_ms = (time.perf_counter() - t0) * 1000
-    loop = asyncio.get_running_loop()
-    prepared, decode_ms = await loop.run_in_executor(
-        state.executor, _prepare, perceiver, parsed, state.settings.max_pixels
-    )
+    with state.batcher.announce():  # a batch about to run may wait for this request's parts
+        t1 = time.perf_counter()
+        frame = await _decode(state, parsed)
+        decode_ms = (time.perf_counter() - t1) * 1000
+        loop = asyncio.get_running_loop()
+        prepared = await loop.run_in_executor(state.executor, perceiver.preprocess, frame, parsed.options.objects)
     batch = await state.batcher.submit(prepared.inputs)
     if not all(np.isfinite(v).all() for v in batch.outputs.values()):
         raise ApiError(422, "options", "the frame's values are outside the model's numeric range")
