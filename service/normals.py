@@ -190,11 +190,14 @@ def _check_roi(roi: tuple[int, int, int, int] | None, w: int, h: int) -> tuple[i
 
 
 def _sanitise(crop: np.ndarray) -> np.ndarray:
-    """The crop with each point that has a non-finite coordinate set to all NaN (copied if needed)."""
+    """The crop with each point that has a non-finite coordinate set to all NaN (copied if needed).
+
+    A point with NaN depth is missing whatever its x and y (the edge map excludes it from every window);
+    so only points with a non-finite coordinate but a depth that is not NaN need fixing, and there are
+    none when the non-finite points are exactly the NaN depths (always so for ``back_project`` output).
+    """
     finite = np.isfinite(crop[..., 0] + crop[..., 1] + crop[..., 2])
-    n_invalid = finite.size - np.count_nonzero(finite)
-    # Points from back_project are either finite or all NaN; anything else (a lone NaN, inf) is made all NaN.
-    if n_invalid and np.count_nonzero(np.isnan(crop)) != 3 * n_invalid:
+    if finite.size - np.count_nonzero(finite) != np.count_nonzero(np.isnan(crop[..., 2])):
         crop = crop.copy()
         crop[~finite] = np.nan
     return crop

@@ -147,8 +147,8 @@ class Perceiver:
         t0 = time.perf_counter()
         _check_frame(frame)
         # Everything per segment from the object pixels alone (most of a frame is background).
-        h, w = frame.segments.shape
-        where = np.flatnonzero(frame.segments)
+        w = frame.segments.shape[1]
+        where = np.flatnonzero(frame.segments.ravel() != 0)  # ascending: row-major pixel indices
         ids_at = frame.segments.ravel()[where]
         counts = np.bincount(ids_at)
         pixels = {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
@@ -163,8 +163,9 @@ class Perceiver:
         for group in groups:
             member = np.zeros(len(counts), dtype=bool)
             member[group] = True
-            rows, cols = np.divmod(where[member[ids_at]], w)
-            box = square_box(int(rows.min()), int(rows.max()) + 1, int(cols.min()), int(cols.max()) + 1)
+            at = where[member[ids_at]]
+            cols = at % w
+            box = square_box(int(at[0] // w), int(at[-1] // w) + 1, int(cols.min()), int(cols.max()) + 1)
             parts = []
             for sid in group:
                 n = pixels[sid]
