@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from service.labels import CLASSES, FULL_TO_CLASS
+from service.pipeline import MIN_PIXELS
 from tests.conftest import SAMPLE_FRAMES
 from tests.test_train import TINY, write_synthetic_shards
 from training.evaluate import (
@@ -20,6 +21,7 @@ from training.evaluate import (
 )
 from training.export import export_onnx
 from training.parts_data import PartsDataset
+from training.symmetry import CONTINUOUS
 from training.train import TrainConfig, train
 
 BINNED = {"mode": "binned", "bins": 36, "bin_width_degrees": 10.0}
@@ -74,6 +76,32 @@ def test_models_without_full_parts_are_scored_on_what_they_have(synthetic_data):
     assert r["rotation"]["objects"]["share_under_10"] == 1.0
 
 
+def test_served_accuracy_counts_only_segments_the_service_classifies(synthetic_data):
+    ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
+    t = ds.targets
+    small = ds.pixels < MIN_PIXELS
+    ds.pixels[: len(ds) // 2] = MIN_PIXELS - 1  # the first half are slivers now
+    small = ds.pixels < MIN_PIXELS
+    full = np.eye(28, dtype=np.float32)[np.where(small, (t["full_part"] + 1) % 28, t["full_part"])]
+    r = split_metrics({"full_part": full}, ds, BINNED)
+    assert r["full_part"]["accuracy"] == pytest.approx(1 - small.mean())
+    assert r["full_part_served"]["accuracy"] == 1.0 and r["full_part_served"]["count"] == (~small).sum()
+    assert r["full_part_served"]["share_of_parts"] == pytest.approx((~small).mean())
+
+
+def test_symmetry_aware_rotation_forgives_symmetric_flips(synthetic_data):
+    ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
+    flipped = (ds.targets["rotation_bin"] + 18) % 36  # every answer 180 degrees off
+    outputs = {"full_part": np.eye(28, dtype=np.float32)[ds.targets["full_part"]], "rotation": np.eye(36)[flipped]}
+    orders = np.where(ds.scene % 3 == 0, CONTINUOUS, 2)  # two-fold, a third of the scenes continuous
+    r = split_metrics(outputs, ds, BINNED, orders)
+    assert r["rotation"]["parts"]["mean_error_degrees"] > 170
+    sym = r["rotation"]["symmetry_aware"]
+    assert sym["parts"]["mean_error_degrees"] <= 5.0 and sym["objects"]["share_under_10"] == 1.0
+    assert sym["left_out_parts"] == (orders == CONTINUOUS).sum() and sym["parts"]["count"] == (orders == 2).sum()
+    assert set(sym["objects_by_order"]) == {"continuous", "2"}
+
+
 def test_part_vote_follows_the_parts(synthetic_data):
     ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
     wrong_class = (np.asarray(FULL_TO_CLASS)[ds.targets["full_part"]] + 1) % len(CLASSES)
@@ -90,7 +118,7 @@ def test_evaluate_an_exported_model(synthetic_data, tmp_path):
     train(TrainConfig(data=str(synthetic_data), out=str(tmp_path / "run"), epochs=1, **TINY))
     model = tmp_path / "model.onnx"
     export_onnx(tmp_path / "run" / "ckpt.pt", model, name="eval-test", version="0")
-    results = evaluate_split(model, synthetic_data, "test", tmp_path / "eval")
+    results = evaluate_split(model, synthetic_data, "test", tmp_path / "eval", symmetry=False)
     files = {p.name for p in (tmp_path / "eval").iterdir()}
     assert {"results.json", "report.md", "rotation_curve.png", "confusion_full_part.png"} <= files
     assert {"confusion_object_class_vote.png", "confusion_reduced_part.png", "confusion_object_class.png"} <= files
@@ -98,7 +126,8 @@ def test_evaluate_an_exported_model(synthetic_data, tmp_path):
     assert saved["full_part"]["accuracy"] == results["full_part"]["accuracy"]
     assert np.asarray(saved["full_part"]["confusion"]["matrix"]).sum() == results["parts"]
     assert set(saved["rotation"]["per_class"]) == set(CLASSES)
-    assert "Object class by part vote" in (tmp_path / "eval" / "report.md").read_text()
+    report = (tmp_path / "eval" / "report.md").read_text()
+    assert "Object class by part vote" in report and "classified by the service" in report
 
 
 @pytest.mark.skipif(not SAMPLE_FRAMES.is_dir(), reason="shared sample frames not present")

@@ -166,6 +166,9 @@ def evaluate(
     frames: Path | None = typer.Option(None, "--frames", help="Folder of frames with NAME.truth.json."),
     out: Path = typer.Option(Path("runs/eval"), "--out", help="Report directory."),
     threads: int = typer.Option(0, "--threads", help="onnxruntime threads (0 = default)."),
+    symmetry: bool = typer.Option(
+        True, "--symmetry/--no-symmetry", help="Also score rotation symmetry-aware (orders cached in DATA)."
+    ),
 ) -> None:
     """Evaluate an ONNX model on a dataset split and/or frames: results.json, report.md, figures."""
     from training import evaluate as evaluation
@@ -173,11 +176,13 @@ def evaluate(
     if data is None and frames is None:
         raise typer.BadParameter("give --data and/or --frames")
     if data is not None:
-        r = evaluation.evaluate_split(model, data, split, out, threads=threads)
-        keys = ("full_part", "reduced_part", "object_class", "object_class_vote")
+        r = evaluation.evaluate_split(model, data, split, out, threads=threads, symmetry=symmetry)
+        keys = ("full_part", "reduced_part", "full_part_served", "reduced_part_served", "object_class_vote")
         line = f"{split}: " + ", ".join(f"{k} {r[k]['accuracy']:.3f}" for k in keys if k in r)
         if "rotation" in r:
             line += f", rotation AUC {r['rotation']['parts']['auc']:.3f}"
+            if "symmetry_aware" in r["rotation"]:
+                line += f" (symmetry-aware {r['rotation']['symmetry_aware']['parts']['auc']:.3f})"
         typer.echo(f"{line}, {r['samples_per_s']:.0f} parts/s -> {out / 'report.md'}")
     if frames is not None:
         f = evaluation.evaluate_frames(model, frames, out)

@@ -8,6 +8,10 @@ Two evaluations, each written as ``results.json``, ``report.md`` and PNG figures
   ``e = min(|a - b|, 360 - |a - b|)`` degrees, AUC accuracy ``1 - mean(e) / 180``, shares under 10 and 25
   degrees and the fraction-under-error curve (figure 5), overall and per class; the object class voted
   by each object's parts (``service.fusion.vote_object_class``, figure 8) and the object's fused rotation.
+  Part accuracy is also given over the segments the service classifies (at least
+  ``service.pipeline.MIN_PIXELS`` pixels; smaller ones it answers ``too_small``), and rotation also
+  symmetry-aware (``training.symmetry``: the error to the nearest symmetric copy of the truth,
+  instances of continuous symmetry left out).
 - :func:`evaluate_frames`: frames in the plain layout with ``NAME.truth.json`` through
   ``service.pipeline.Perceiver`` (normals, crops, model, vote), scored by ``service.accuracy``.
 """
@@ -34,8 +38,9 @@ from service.fusion import (
 )
 from service.labels import CLASSES, FULL_PARTS, FULL_TO_CLASS, FULL_TO_REDUCED, REDUCED_PARTS
 from service.model import PartModel
-from service.pipeline import Perceiver
+from service.pipeline import MIN_PIXELS, Perceiver
 from training.parts_data import PartsDataset
+from training.symmetry import CONTINUOUS, dataset_orders, symmetric_error
 
 #: Rotation error thresholds (degrees) whose share is reported, as in the paper.
 ROTATION_THRESHOLDS = (10, 25)
@@ -47,6 +52,8 @@ _TITLES = {
     "object_class_vote": "Object class by part vote",
     "full_part_as_reduced": "Reduced parts (from the full-part head)",
     "full_part_as_class": "Object class of each part (from the full-part head)",
+    "full_part_served": f"Full parts, segments of >= {MIN_PIXELS} px (classified by the service)",
+    "reduced_part_served": f"Reduced parts, segments of >= {MIN_PIXELS} px (classified by the service)",
 }
 
 
@@ -124,14 +131,31 @@ def predict_split(model: PartModel, ds: PartsDataset, batch_size: int = 512) -> 
     return {h: np.concatenate(v) for h, v in outputs.items()}
 
 
-def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: dict) -> dict[str, Any]:
-    """All split measures (see the module docstring) from the model's outputs for ``ds``'s parts."""
+def _fused_rotation(values: np.ndarray, weights: np.ndarray, rotation: dict) -> float:
+    if rotation["mode"] == "regression":
+        return circular_mean_degrees(values[:, 0], weights)
+    return fuse_rotation_bins(values, weights)[0]
+
+
+def split_metrics(
+    outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: dict, orders: np.ndarray | None = None
+) -> dict[str, Any]:
+    """All split measures (see the module docstring) from the model's outputs for ``ds``'s parts.
+
+    ``orders``: (len(ds),) rotational symmetry order of each part's instance (``training.symmetry``), for
+    the symmetry-aware rotation scores; None leaves them out.
+    """
     t = ds.targets
     results: dict[str, Any] = {"parts": len(ds)}
     for head, labels in _LABELS.items():
         if head in outputs:
             cm = confusion_matrix(t[head], outputs[head].argmax(1), len(labels))
             results[head] = classification_summary(cm, labels)
+    served = ds.pixels >= MIN_PIXELS
+    for head, labels in (("full_part", FULL_PARTS), ("reduced_part", REDUCED_PARTS)):
+        if head in outputs:
+            cm = confusion_matrix(t[head][served], outputs[head][served].argmax(1), len(labels))
+            results[f"{head}_served"] = classification_summary(cm, labels) | {"share_of_parts": float(served.mean())}
     has_full = "full_part" in outputs
     if has_full:
         full_pred = outputs["full_part"].argmax(1)
@@ -154,11 +178,7 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
         else:  # without part probabilities, rotation is fused by evidence alone
             weights = np.sqrt(ds.pixels[rows].astype(np.float64))
         if "rotation" in outputs:
-            values = outputs["rotation"][rows]
-            if rotation["mode"] == "regression":
-                fused[k] = circular_mean_degrees(values[:, 0], weights)
-            else:
-                fused[k] = fuse_rotation_bins(values, weights)[0]
+            fused[k] = _fused_rotation(outputs["rotation"][rows], weights, rotation)
     object_class = t["object_class"][first]
     results["objects"] = len(scenes)
     if has_full:
@@ -167,7 +187,8 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
         )
 
     if "rotation" in outputs:
-        part_err = angular_error(decode_rotation(outputs["rotation"], rotation), t["rotation"])
+        part_deg = decode_rotation(outputs["rotation"], rotation)
+        part_err = angular_error(part_deg, t["rotation"])
         obj_err = angular_error(fused, t["rotation"][first])
         results["rotation"] = {
             "mode": rotation["mode"],
@@ -175,7 +196,30 @@ def split_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: di
             "objects": rotation_summary(obj_err),
             "per_class": {c: rotation_summary(part_err[t["object_class"] == i]) for i, c in enumerate(CLASSES)},
         }
+        if orders is not None:
+            results["rotation"]["symmetry_aware"] = _symmetric_rotation(
+                part_deg, fused, t, first, np.asarray(orders, np.int64)
+            )
     return results
+
+
+def _symmetric_rotation(
+    part_deg: np.ndarray, fused: np.ndarray, t: dict, first: np.ndarray, orders: np.ndarray
+) -> dict[str, Any]:
+    """Rotation summaries with ``training.symmetry.symmetric_error``, continuous-symmetry instances left out."""
+    defined = orders != CONTINUOUS
+    part_err = symmetric_error(part_deg[defined], t["rotation"][defined], orders[defined])
+    obj_defined = defined[first]
+    obj_err = symmetric_error(fused[obj_defined], t["rotation"][first][obj_defined], orders[first][obj_defined])
+    classes = t["object_class"][defined]
+    counts = np.bincount(orders[first], minlength=2)
+    return {
+        "parts": rotation_summary(part_err),
+        "objects": rotation_summary(obj_err),
+        "per_class": {c: rotation_summary(part_err[classes == i]) for i, c in enumerate(CLASSES)},
+        "left_out_parts": int((~defined).sum()),
+        "objects_by_order": {("continuous" if n == CONTINUOUS else str(n)): int(c) for n, c in enumerate(counts) if c},
+    }
 
 
 def evaluate_split(
@@ -185,8 +229,13 @@ def evaluate_split(
     out_dir: str | Path | None = None,
     batch_size: int = 512,
     threads: int = 0,
+    symmetry: bool = True,
 ) -> dict[str, Any]:
-    """Evaluate ``model_path`` on every part of ``split``; write the report into ``out_dir`` if given."""
+    """Evaluate ``model_path`` on every part of ``split``; write the report into ``out_dir`` if given.
+
+    ``symmetry``: also score rotation symmetry-aware (the instances' orders are measured on their meshes
+    once and cached in ``DIR/symmetry.json``, see ``training.symmetry.dataset_orders``).
+    """
     model = PartModel(model_path, intra_op_threads=threads)
     meta = model.metadata
     bins = int(meta.rotation.get("bins", 36))
@@ -196,11 +245,15 @@ def evaluate_split(
     t0 = time.perf_counter()
     outputs = predict_split(model, ds, batch_size)
     seconds = time.perf_counter() - t0
+    orders = None
+    if symmetry and "rotation" in outputs:
+        by_instance = dataset_orders(data_dir, ds.instance)
+        orders = np.array([by_instance[i] for i in ds.instance], dtype=np.int64)
     results = {
         "model": {"path": str(model_path), "name": meta.name, "version": meta.version, "data_hash": meta.data_hash},
         "data": {"dir": str(data_dir), "split": split},
         "samples_per_s": len(ds) / seconds,
-    } | split_metrics(outputs, ds, meta.rotation)
+    } | split_metrics(outputs, ds, meta.rotation, orders)
     if out_dir is not None:
         write_split_report(results, Path(out_dir))
     return results
@@ -333,8 +386,25 @@ def write_split_report(results: dict, out: Path) -> None:
             "",
             "![rotation](rotation_curve.png)",
         ]
+        sym = rot.get("symmetry_aware")
+        if sym:
+            orders = ", ".join(f"{n}: {c}" for n, c in sym["objects_by_order"].items())
+            lines += [
+                "",
+                "### Symmetry-aware",
+                "",
+                "Error to the nearest symmetric copy of the true rotation (`training.symmetry`); parts of "
+                f"instances with continuous symmetry left out ({sym['left_out_parts']} parts). "
+                f"Objects by symmetry order: {orders}.",
+                "",
+                "| samples | AUC | mean error (deg) | e < 10 | e < 25 | n |",
+                "|---|---:|---:|---:|---:|---:|",
+                _rotation_lines(sym["parts"], "all parts"),
+                _rotation_lines(sym["objects"], "objects (fused)"),
+                *(_rotation_lines(s, c) for c, s in sym["per_class"].items()),
+            ]
         plot_rotation_curves(rot, out / "rotation_curve.png")
-    for key in keys:
+    for key in (k for k in keys if not k.endswith("_served")):
         png = f"confusion_{key}.png"
         plot_confusion(results[key]["confusion"], _TITLES[key], out / png)
         lines += ["", f"## {_TITLES[key]}", "", f"![{key}]({png})", "", *_per_class_table(results[key])]

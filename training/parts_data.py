@@ -53,6 +53,10 @@ class PartsDataset(Dataset):
         self.scene = arrays["part_scene"].astype(np.int64)
         self.segment_id = arrays["part_segment_id"].astype(np.int64)
         self.pixels = arrays["part_pixels"].astype(np.int64)
+        #: Catalogue instance id of each part's scene ("" where the split does not record it).
+        self.instance = (
+            arrays["scene_instance"][self.scene] if "scene_instance" in arrays else np.full(len(self.scene), "")
+        )
         if self.scene.size and (self.scene.min() < 0 or self.scene.max() >= len(self.dense)):
             raise ValueError("part_scene indexes scenes outside the split (are the indices global?)")
         self.mean = None if mean is None else np.asarray(mean, dtype=np.float32)
