@@ -209,12 +209,13 @@ def export(
 def experiments_report(
     runs: Path = typer.Option(Path("runs"), "--runs", help="Folder holding the exp-* run directories."),
     best: Path = typer.Option(..., "--best", help="results.json of the shipped model's test evaluation."),
+    best_clean: Path | None = typer.Option(None, "--best-clean", help="Its results.json on clean segments."),
     out: Path = typer.Option(..., "--out", help="Markdown file to write."),
 ) -> None:
     """The paper's experiments table: our figures beside the paper's."""
     from training.experiments import experiments_report as report
 
-    out.write_text(report(runs, best))
+    out.write_text(report(runs, best, best_clean))
     typer.echo(f"wrote {out}")
 
 
