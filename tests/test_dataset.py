@@ -23,6 +23,7 @@ SMALL = dataset.Settings(
 def test_default_counts_are_the_papers():
     assert dataset.default_counts() == {"train": 25_000, "val": 1316, "test": 1000}
     assert dataset.default_counts(500) == {"train": 500, "val": 26, "test": 20}
+    assert dataset.default_counts(0) == {"train": 0, "val": 0, "test": 0}  # the caller sets the test count
 
 
 def test_instance_split_is_disjoint_and_per_class():

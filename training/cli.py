@@ -22,7 +22,9 @@ def _parse_shard(text: str) -> tuple[int, int]:
 @app.command()
 def generate(
     out: Path = typer.Option(..., "--out", help="Dataset directory (shards/, manifest.json, frames/)."),
-    scenes: int = typer.Option(25_000, "--scenes", help="Training scenes (paper: 25,000)."),
+    scenes: int = typer.Option(
+        25_000, "--scenes", help="Training scenes (paper: 25,000); 0 with --test-scenes: a test split only."
+    ),
     test_scenes: int | None = typer.Option(None, "--test-scenes", help="Test scenes (default: scenes / 25)."),
     val_scenes: int | None = typer.Option(None, "--val-scenes", help="Validation scenes (default: 5% of train+val)."),
     seed: int = typer.Option(0, "--seed", help="Dataset seed: same seed, same bytes."),

@@ -63,8 +63,10 @@ _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
 def default_counts(train: int = PAPER_TRAIN_SCENES) -> dict[str, int]:
     """Scene counts per split for ``train`` training scenes, scaled like the paper's sizes."""
-    if train < 1:
-        raise ValueError(f"need at least one training scene, got {train}")
+    if train < 0:
+        raise ValueError(f"train scenes must be >= 0, got {train}")
+    if train == 0:  # an evaluation-only dataset: the caller gives the test (and validation) counts
+        return {"train": 0, "val": 0, "test": 0}
     val = round(train * VAL_FRACTION / (1 - VAL_FRACTION))
     test = round(train * PAPER_TEST_SCENES / PAPER_TRAIN_SCENES)
     return {"train": train, "val": max(val, 1), "test": max(test, 1)}

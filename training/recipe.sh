@@ -5,7 +5,8 @@
 #   TRAIN_MIN=10 SCENES=2000 training/recipe.sh   # a quick smaller run
 #
 # Budget on the 2-core machine: generating 25,000 training scenes ~25 min, training stops gracefully
-# after TRAIN_MIN minutes (keeping the best validation epoch), export < 1 min, evaluation ~1-2 min.
+# after TRAIN_MIN minutes (keeping the best validation epoch), export < 1 min, evaluation ~3 min
+# (with the clean-segment test split, 1 min to generate, and the symmetry orders of the test meshes).
 # Steps are skipped when their output exists (delete it to redo); RESUME=1 continues a stopped run.
 # Training runs data parallel, NPROC processes x 1 thread (torchrun, gloo): on the shared 2-core machine
 # that measured 520-555 samples/s against 437 for one process x 1 thread and 112 for one x 2 threads
@@ -27,6 +28,8 @@ LR=${LR:-1e-3}
 NPROC=${NPROC:-2}
 # Exported weights: "model" (the last epoch, as shipped) or "best_model" (lowest validation loss).
 WEIGHTS=${WEIGHTS:-model}
+# The same test scenes with one clean segment per visible part: the paper's protocol.
+CLEAN=${CLEAN:-$DATA-clean}
 COSEG=${COSEG:-../shared/data/coseg-sample}
 SAMPLE_FRAMES=${SAMPLE_FRAMES:-../shared/data/sample-frames}
 
@@ -59,6 +62,14 @@ step "export $MODEL"
 
 step "evaluate on the test split (instances never seen in training)"
 "$PY" -m training.cli evaluate --model "$MODEL" --data "$DATA" --split test --out "$RUN/eval"
+
+step "evaluate on the test scenes with clean segments (the paper's protocol)"
+if [ ! -f "$CLEAN/manifest.json" ]; then
+    test_scenes=$("$PY" -c "import json; print(json.load(open('$DATA/manifest.json'))['counts']['test'])")
+    "$PY" -m training.cli generate --out "$CLEAN" --scenes 0 --test-scenes "$test_scenes" --seed "$SEED" \
+        --clean-segments --workers 2 --no-progress
+fi
+"$PY" -m training.cli evaluate --model "$MODEL" --data "$CLEAN" --split test --out "$RUN/eval-clean"
 
 if [ -d "$COSEG/shapes" ]; then
     step "evaluate on frames of the real COSEG chairs"
