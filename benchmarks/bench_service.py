@@ -17,6 +17,7 @@ import argparse
 import asyncio
 import functools
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -182,6 +183,8 @@ def main() -> None:
     parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
     parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
     args = parser.parse_args()
+    # A SIGTERM (timeout, kill) unwinds through the finally blocks, so the servers started here stop too.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 
     model = args.model or (SHIPPED if SHIPPED.is_file() else None)
     if model is None:

@@ -144,10 +144,12 @@ def crop_object(
     dense = np.zeros((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
     dense[0] = _resize(_window(intensity, box).astype(np.float32) / 255.0, interp_dense)
     np.subtract(z_win[sample], np.float32(z_ref), out=dense[1], where=valid[sample])
-    if normals:
-        n = normals_at(z, intrinsics, v0 + index, u0 + index)
-        n[~obj_sampled | np.isnan(n).any(axis=2)] = 0
-        dense[2:5] = n.transpose(2, 0, 1)
+    rows, cols = np.flatnonzero(obj_sampled.any(axis=1)), np.flatnonzero(obj_sampled.any(axis=0))
+    if normals and rows.size:  # normals only inside the object's sampled extent: 0 elsewhere anyway
+        r, c = slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
+        n = normals_at(z, intrinsics, v0 + index[r], u0 + index[c])
+        n[~obj_sampled[r, c] | np.isnan(n).any(axis=2)] = 0
+        dense[2:5, r, c] = n.transpose(2, 0, 1)
 
     # Area-resized part masks keep every part visible, down to a one-pixel segment.
     part_masks = np.stack([_resize((seg_win == i).astype(np.float32), cv2.INTER_AREA) > 0 for i in ids])
