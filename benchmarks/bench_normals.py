@@ -2,7 +2,8 @@
 
 Renders a 640x480 organized cloud of a synthetic scene (ground plane, three boxes and a sphere 1-2 m
 from a camera 1 m above the ground, tilted 30 degrees down) with Kinect-like noise, times our estimator on
-the full frame and on one object's ROI, runs the same frame through PCL's
+the full frame, on one object's ROI and at the 96x96 pixels a crop of that ROI samples (``normals_at``,
+what the service and the data engine compute), runs the same frame through PCL's
 ``pcl::IntegralImageNormalEstimation`` (AVERAGE_3D_GRADIENT, border policy ignore, same parameters,
 depth-dependent smoothing on) in the C++ harness ``benchmarks/pcl/normals_harness.cpp``, and prints the
 timings and the angular difference between the two.
@@ -28,7 +29,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from service.camera import Intrinsics, back_project  # noqa: E402
-from service.normals import estimate_normals  # noqa: E402
+from service.normals import estimate_normals, normals_at  # noqa: E402
+from service.samples import nearest_index  # noqa: E402
 
 HARNESS_DIR = Path(__file__).resolve().parent / "pcl"
 HARNESS_SRC = HARNESS_DIR / "normals_harness.cpp"
@@ -208,11 +210,21 @@ def main() -> None:
     if skip is not None:
         print(f"PCL comparison skipped: {skip}")
 
+    # What the service computes: the ROI's pixels that a 96x96 nearest-neighbour crop of it samples.
+    grid_rows = roi[1] + nearest_index(roi[3] - roi[1])
+    grid_cols = roi[0] + nearest_index(roi[2] - roi[0])
+    ours_grid = normals_at(z, intr, grid_rows, grid_cols, FACTOR, SMOOTHING)
+    grid_full = ours_full[np.ix_(grid_rows, grid_cols)]
+    grid_same = (
+        np.array_equal(np.isnan(ours_grid), np.isnan(grid_full)) and np.nanmax(np.abs(ours_grid - grid_full)) < 1e-5
+    )
+
     # Rounds alternate ours and PCL so that both see the same load on a shared machine.
-    times: dict[str, list[float]] = {"ours full": [], "ours ROI": [], "PCL full": [], "PCL ROI": []}
+    times: dict[str, list[float]] = {"ours full": [], "ours ROI": [], "ours grid": [], "PCL full": [], "PCL ROI": []}
     for _ in range(args.rounds):
         times["ours full"] += time_ms(lambda: estimate_normals(points, FACTOR, SMOOTHING), args.runs)
         times["ours ROI"] += time_ms(lambda: estimate_normals(points, FACTOR, SMOOTHING, roi=roi), args.runs)
+        times["ours grid"] += time_ms(lambda: normals_at(z, intr, grid_rows, grid_cols, FACTOR, SMOOTHING), args.runs)
         if skip is None:
             pcl_full, run_times = run_pcl(points, args.runs, None)
             times["PCL full"] += run_times
@@ -223,6 +235,7 @@ def main() -> None:
     for key in best:
         print(f"{key:9s}: best {best[key]:7.2f} ms, median {median[key]:7.2f} ms ({len(times[key])} runs)")
     print(f"ours ROI equals ours full frame inside the ROI: {roi_same}")
+    print(f"ours grid (96x96 pixels of the ROI, from depth) equals ours full frame there (< 1e-5): {grid_same}")
     if skip is not None:
         return
     for part in ("full", "ROI"):

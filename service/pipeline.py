@@ -143,7 +143,7 @@ class Perceiver:
         self.needs_normals = any(c.startswith("normal_") for c in self.meta.channels)
 
     def preprocess(self, frame: Frame, objects: Sequence[Sequence[int]] | None = None) -> Prepared:
-        """Validate the frame, compute normals inside each object's box, crop, and normalise."""
+        """Validate the frame, crop each object (normals only at the pixels its crop samples), normalise."""
         t0 = time.perf_counter()
         _check_frame(frame)
         # Everything per segment from the object pixels alone (most of a frame is background).

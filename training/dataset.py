@@ -2,7 +2,7 @@
 
 Pipeline of one scene (seeded by its own scene seed): render (``training.render``) -> Kinect noise
 (``training.kinect``) -> segment mask (``training.segmenter``) -> z in metres, back-projection and
-normals inside the object's box (``service.camera``, ``service.normals``) -> the object's crop
+normals at the pixels the crop samples (``service.camera``, ``service.normals``) -> the object's crop
 (``service.samples.crop_object``), the same inputs the service computes at run time.
 
 Layout of a dataset directory ``DIR``:
