@@ -26,9 +26,9 @@ def _free_port() -> int:
 
 @pytest.fixture
 def server(tiny_model_path):
-    """``part-serve`` with a long batching delay, so a request stays in flight long enough to signal."""
+    """``part-serve`` on a free port, logging at info level."""
     port = _free_port()
-    env = os.environ | {"PART_MAX_DELAY_MS": "800", "PART_LOG_LEVEL": "info"}
+    env = os.environ | {"PART_LOG_LEVEL": "info"}
     cmd = [
         sys.executable,
         "-m",
@@ -68,14 +68,28 @@ def test_serves_over_tcp_and_shuts_down_gracefully(server):
     assert len(response.json()["objects"][0]["parts"]) == 4
     assert httpx.get(f"{url}/v2/models/tiny-fixture", timeout=5).json()["platform"] == "onnx"
 
+    # A request whose body arrives over about a second: in flight when the signal comes.
+    request = httpx.Request("POST", f"{url}/v1/perceive", **multipart(files))
+    body = request.read()
+    step = len(body) // 10 + 1
+    sent_first = threading.Event()
+
+    def slow_body():
+        for start in range(0, len(body), step):
+            yield body[start : start + step]
+            sent_first.set()
+            time.sleep(0.1)
+
     in_flight: dict = {}
 
     def send():
-        in_flight["response"] = httpx.post(f"{url}/v1/perceive", **multipart(files), timeout=20)
+        headers = {"content-type": request.headers["content-type"]}
+        in_flight["response"] = httpx.post(f"{url}/v1/perceive", content=slow_body(), headers=headers, timeout=20)
 
     thread = threading.Thread(target=send)
     thread.start()
-    time.sleep(0.3)  # the request waits in the batcher (800 ms delay)
+    assert sent_first.wait(10)
+    time.sleep(0.2)  # a few chunks in, most of the body still to come
     proc.send_signal(signal.SIGTERM)
     thread.join(20)
     assert in_flight["response"].status_code == 200, "the in-flight request must finish"
