@@ -85,3 +85,36 @@ def test_rejects_bad_arguments():
         canonicalize(pm, size=0.0)
     with pytest.raises(ValueError, match="not both"):
         canonicalize(pm, size=1.0, keep_scale=True)
+
+
+def _round_vase(handle_angles_deg: list[float]) -> PartMesh:
+    """A round body with a box handle at each angle: its minimum rectangle says nothing about the handles."""
+    body = trimesh.creation.cylinder(radius=0.1, height=0.3, sections=48)
+    body.apply_translation((0, 0, 0.15))
+    parts = [("container", body)]
+    for a in handle_angles_deg:
+        handle = box([0.06, 0.015, 0.12], (0.12, 0, 0.18))
+        handle.apply_transform(trimesh.transformations.rotation_matrix(np.radians(a), [0, 0, 1]))
+        parts.append(("handle", handle))
+    return assemble("vase", parts)
+
+
+def _handle_angles(pm: PartMesh) -> np.ndarray:
+    """Direction (degrees) of the centroid of the handle faces on each side of x = 0."""
+    centres = pm.mesh.vertices[pm.mesh.faces[pm.part_mask("handle")]].mean(axis=1)
+    sides = [centres[centres[:, 0] > 0], centres[centres[:, 0] < 0]]
+    return np.array([np.degrees(np.arctan2(*c[:, :2].mean(axis=0)[::-1])) for c in sides if len(c)])
+
+
+@pytest.mark.parametrize("yaw", [0.0, 30.0, 97.0, 211.0])
+def test_round_body_turns_its_one_handle_onto_plus_x(yaw):
+    pm = canonicalize(_round_vase([yaw]), keep_scale=True)
+    angles = _handle_angles(pm)
+    assert len(angles) == 1 and abs(angles[0]) < 0.5
+
+
+@pytest.mark.parametrize("yaw", [20.0, 65.0, 140.0])
+def test_two_opposite_handles_lie_on_the_x_axis(yaw):
+    pm = canonicalize(_round_vase([yaw, yaw + 180.0]), keep_scale=True)
+    off_axis = np.abs((_handle_angles(pm) + 90.0) % 180.0 - 90.0)  # angle to the x axis, either side
+    assert len(off_axis) == 2 and off_axis.max() < 0.5

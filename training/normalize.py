@@ -12,22 +12,13 @@ aligned, the one that puts the characteristic part's centroid furthest along +x 
 the 180-degree (and the 90-degree) ambiguity. For a class whose characteristic part is missing or centred
 (a stool without a back, a goblet without a handle) the turn that keeps the box's long side on x is kept.
 
-Characteristic part and size measure per class:
-
-=============  ====================  =========================================  ===============
-class          characteristic part   meaning of +x                              size measure
-=============  ====================  =========================================  ===============
-chair          back                  the back is on +x, the chair faces -x       height
-lamp           lamp                  the shade / bulb overhangs towards +x       height
-candelabra     handle                the carrying handle sticks out on +x        height
-guitar         head                  lying on its back, head on +x               length
-goblet         handle                the (first) handle is on +x                 height
-vase           handle                the (first) handle is on +x                 height
-iron           handle                handle's grip leans to the heel: heel +x    length
-four_legged    head                  the animal faces +x                         length
-=============  ====================  =========================================  ===============
-
-"height" is the z extent; "length" is the longest horizontal (x/y) extent.
+Classes in :data:`HEADING_BY_PART` (chairs, lamps, candelabra, goblets, vases) have round or square
+footprints, whose minimum rectangle does not fix a heading: a round vase with one handle gets a box at
+an arbitrary angle to the handle (about 45 degrees for the generated ones). They are then turned by their
+characteristic part, seen from the centroid of the rest of the object: a part well off the centre (one
+handle, a chair's back, a lamp's overhanging shade) onto +x; a part near the centre with a long axis (two
+opposite handles, a candelabrum's handle at its stem) with that axis on x, towards the part's side. A
+part that gives neither (a shade right above its stand) leaves the box alignment.
 """
 
 from __future__ import annotations
@@ -81,6 +72,14 @@ CHARACTERISTIC_PART: dict[str, str] = {
     "four_legged": "head",
 }
 
+#: Classes whose heading is the direction to the characteristic part rather than the bounding box's axis.
+HEADING_BY_PART = frozenset({"chair", "lamp", "candelabra", "goblet", "vase"})
+#: A characteristic part whose centroid lies this share of the horizontal extent or more from the rest's
+#: centroid gives the heading by that offset; a part nearer the centre gives its long axis, when the
+#: second moment along it is at least ``_ELONGATION`` times that across it.
+_OFF_CENTRE = 0.25
+_ELONGATION = 3.0
+
 _AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0)}
 
 assert set(CLASS_SIZES) == set(SIZE_MEASURE) == set(CHARACTERISTIC_PART) == set(CLASS_PARTS)
@@ -99,8 +98,11 @@ def up_rotation(up: str) -> np.ndarray:
     return trimesh.geometry.align_vectors(sign * np.asarray(_AXES[axis]), _AXES["z"])[:3, :3]
 
 
-def _part_centroid_xy(vertices: np.ndarray, part_mesh: PartMesh, part: str) -> np.ndarray | None:
+def _part_centroid_xy(vertices: np.ndarray, part_mesh: PartMesh, part: str, others: bool = False) -> np.ndarray | None:
+    """Area-weighted x/y centroid of the faces of ``part`` (of every other part with ``others``), or None."""
     mask = part_mesh.face_parts == FULL_PART_INDEX[f"{part_mesh.class_name}.{part}"]
+    if others:
+        mask = ~mask
     if not mask.any():
         return None
     tri = vertices[part_mesh.mesh.faces[mask]]
@@ -145,6 +147,9 @@ def canonicalize(
             c, s = np.round(np.cos(angle)), np.round(np.sin(angle))
             vertices[:, :2] = vertices[:, :2] @ np.array([[c, -s], [s, c]]).T
 
+    if name in HEADING_BY_PART:
+        _turn_to_part(vertices, part_mesh, CHARACTERISTIC_PART[name])
+
     low, high = vertices.min(0), vertices.max(0)
     vertices -= np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2]])
     extent = np.ptp(vertices, axis=0)
@@ -155,3 +160,33 @@ def canonicalize(
         vertices *= target / measure
     mesh = trimesh.Trimesh(vertices, np.asarray(part_mesh.mesh.faces), process=False)
     return dataclasses.replace(part_mesh, mesh=mesh, face_parts=part_mesh.face_parts.copy())
+
+
+def _turn_to_part(vertices: np.ndarray, part_mesh: PartMesh, part: str) -> None:
+    """Turn ``vertices`` (in place) about z onto the heading that ``part`` gives, seen from the centroid of
+    the rest of the object (see the module docstring); leave them when it gives none."""
+    mask = part_mesh.face_parts == FULL_PART_INDEX[f"{part_mesh.class_name}.{part}"]
+    if not mask.any() or mask.all():
+        return
+    tri = vertices[part_mesh.mesh.faces]
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1) + 1e-12
+    centres = tri.mean(axis=1)[:, :2]
+    rest = np.average(centres[~mask], axis=0, weights=area[~mask])
+    offsets, weights = centres[mask] - rest, area[mask]
+    mean = np.average(offsets, axis=0, weights=weights)
+    extent = np.ptp(vertices[:, :2], axis=0).max()
+    if np.linalg.norm(mean) >= _OFF_CENTRE * extent:  # one part well off the centre: it is the heading
+        heading = mean
+    else:  # near the centre (two opposite handles, a handle at the stem): the part's long axis, if it has one
+        moments = np.einsum("n,ni,nj->ij", weights, offsets, offsets) / weights.sum()
+        values, vectors = np.linalg.eigh(moments)
+        if values[1] < _ELONGATION * max(values[0], 0.0):
+            return
+        heading = vectors[:, 1]
+    angle = -np.arctan2(heading[1], heading[0])
+    c, s = np.cos(angle), np.sin(angle)
+    vertices[:, :2] = vertices[:, :2] @ np.array([[c, -s], [s, c]]).T
+    # The part on the +x side of the bounding-box centre (the axis alone leaves 180 degrees open).
+    centre_x = (vertices[:, 0].min() + vertices[:, 0].max()) / 2
+    if np.average(tri.mean(axis=1)[mask, :2] @ np.array([c, -s]), weights=weights) < centre_x:
+        vertices[:, :2] *= -1.0
