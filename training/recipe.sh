@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The whole recipe, from nothing to the shipped model: generate -> train -> export -> evaluate.
 #
-#   training/recipe.sh                      # defaults below, about 90 minutes on a 2-core CPU machine
+#   training/recipe.sh                      # defaults below: the shipped model, 72 min on a 2-core CPU machine
 #   TRAIN_MIN=10 SCENES=2000 training/recipe.sh   # a quick smaller run
 #
 # Budget on the 2-core machine: generating 25,000 training scenes ~25 min, training stops gracefully
@@ -19,10 +19,10 @@ DATA=${DATA:-data/paper}
 RUN=${RUN:-runs/part-net}
 MODEL=${MODEL:-models/part-perception.onnx}
 NAME=${NAME:-part-perception}
-VERSION=${VERSION:-1.0.0}
+VERSION=${VERSION:-1.1.0}
 SCENES=${SCENES:-25000}
 SEED=${SEED:-0}
-TRAIN_MIN=${TRAIN_MIN:-40}
+TRAIN_MIN=${TRAIN_MIN:-45}
 EPOCHS=${EPOCHS:-30}
 LR=${LR:-1e-3}
 NPROC=${NPROC:-2}
