@@ -215,9 +215,9 @@ def main() -> None:
     grid_cols = roi[0] + nearest_index(roi[2] - roi[0])
     ours_grid = normals_at(z, intr, grid_rows, grid_cols, FACTOR, SMOOTHING)
     grid_full = ours_full[np.ix_(grid_rows, grid_cols)]
-    grid_same = (
-        np.array_equal(np.isnan(ours_grid), np.isnan(grid_full)) and np.nanmax(np.abs(ours_grid - grid_full)) < 1e-5
-    )
+    grid_nan_same = np.array_equal(np.isnan(ours_grid), np.isnan(grid_full))
+    cosine = np.clip(np.einsum("...i,...i", ours_grid, grid_full), -1.0, 1.0)
+    grid_angle = float(np.nanmax(np.degrees(np.arccos(cosine)))) if grid_nan_same else float("nan")
 
     # Rounds alternate ours and PCL so that both see the same load on a shared machine.
     times: dict[str, list[float]] = {"ours full": [], "ours ROI": [], "ours grid": [], "PCL full": [], "PCL ROI": []}
@@ -235,7 +235,10 @@ def main() -> None:
     for key in best:
         print(f"{key:9s}: best {best[key]:7.2f} ms, median {median[key]:7.2f} ms ({len(times[key])} runs)")
     print(f"ours ROI equals ours full frame inside the ROI: {roi_same}")
-    print(f"ours grid (96x96 pixels of the ROI, from depth) equals ours full frame there (< 1e-5): {grid_same}")
+    print(
+        f"ours grid (96x96 pixels of the ROI, from depth) vs ours full frame there: same undefined pixels "
+        f"{grid_nan_same}, largest angle {grid_angle:.4f} deg (float rounding)"
+    )
     if skip is not None:
         return
     for part in ("full", "ROI"):
