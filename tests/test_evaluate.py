@@ -79,7 +79,6 @@ def test_models_without_full_parts_are_scored_on_what_they_have(synthetic_data):
 def test_served_accuracy_counts_only_segments_the_service_classifies(synthetic_data):
     ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
     t = ds.targets
-    small = ds.pixels < MIN_PIXELS
     ds.pixels[: len(ds) // 2] = MIN_PIXELS - 1  # the first half are slivers now
     small = ds.pixels < MIN_PIXELS
     full = np.eye(28, dtype=np.float32)[np.where(small, (t["full_part"] + 1) % 28, t["full_part"])]

@@ -190,17 +190,21 @@ def split_metrics(
         part_deg = decode_rotation(outputs["rotation"], rotation)
         part_err = angular_error(part_deg, t["rotation"])
         obj_err = angular_error(fused, t["rotation"][first])
-        results["rotation"] = {
-            "mode": rotation["mode"],
-            "parts": rotation_summary(part_err),
-            "objects": rotation_summary(obj_err),
-            "per_class": {c: rotation_summary(part_err[t["object_class"] == i]) for i, c in enumerate(CLASSES)},
-        }
+        results["rotation"] = {"mode": rotation["mode"]} | _rotation_summaries(part_err, obj_err, t["object_class"])
         if orders is not None:
             results["rotation"]["symmetry_aware"] = _symmetric_rotation(
                 part_deg, fused, t, first, np.asarray(orders, np.int64)
             )
     return results
+
+
+def _rotation_summaries(part_err: np.ndarray, obj_err: np.ndarray, part_class: np.ndarray) -> dict[str, Any]:
+    """:func:`rotation_summary` of the parts' errors, the objects' errors and the parts' errors per class."""
+    return {
+        "parts": rotation_summary(part_err),
+        "objects": rotation_summary(obj_err),
+        "per_class": {c: rotation_summary(part_err[part_class == i]) for i, c in enumerate(CLASSES)},
+    }
 
 
 def _symmetric_rotation(
@@ -211,12 +215,8 @@ def _symmetric_rotation(
     part_err = symmetric_error(part_deg[defined], t["rotation"][defined], orders[defined])
     obj_defined = defined[first]
     obj_err = symmetric_error(fused[obj_defined], t["rotation"][first][obj_defined], orders[first][obj_defined])
-    classes = t["object_class"][defined]
     counts = np.bincount(orders[first], minlength=2)
-    return {
-        "parts": rotation_summary(part_err),
-        "objects": rotation_summary(obj_err),
-        "per_class": {c: rotation_summary(part_err[classes == i]) for i, c in enumerate(CLASSES)},
+    return _rotation_summaries(part_err, obj_err, t["object_class"][defined]) | {
         "left_out_parts": int((~defined).sum()),
         "objects_by_order": {("continuous" if n == CONTINUOUS else str(n)): int(c) for n, c in enumerate(counts) if c},
     }
@@ -357,6 +357,17 @@ def _rotation_lines(summary: dict, label: str) -> str:
     )
 
 
+def _rotation_table(summaries: dict) -> list[str]:
+    """Markdown table of :func:`_rotation_summaries`: all parts, the fused objects, then each class."""
+    return [
+        "| samples | AUC | mean error (deg) | e < 10 | e < 25 | n |",
+        "|---|---:|---:|---:|---:|---:|",
+        _rotation_lines(summaries["parts"], "all parts"),
+        _rotation_lines(summaries["objects"], "objects (fused)"),
+        *(_rotation_lines(s, c) for c, s in summaries["per_class"].items()),
+    ]
+
+
 def write_split_report(results: dict, out: Path) -> None:
     """``results.json``, ``report.md``, ``confusion_*.png`` and ``rotation_curve.png`` into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -378,11 +389,7 @@ def write_split_report(results: dict, out: Path) -> None:
             "",
             f"## Rotation ({rot['mode']})",
             "",
-            "| samples | AUC | mean error (deg) | e < 10 | e < 25 | n |",
-            "|---|---:|---:|---:|---:|---:|",
-            _rotation_lines(rot["parts"], "all parts"),
-            _rotation_lines(rot["objects"], "objects (fused)"),
-            *(_rotation_lines(s, c) for c, s in rot["per_class"].items()),
+            *_rotation_table(rot),
             "",
             "![rotation](rotation_curve.png)",
         ]
@@ -397,11 +404,7 @@ def write_split_report(results: dict, out: Path) -> None:
                 f"instances with continuous symmetry left out ({sym['left_out_parts']} parts). "
                 f"Objects by symmetry order: {orders}.",
                 "",
-                "| samples | AUC | mean error (deg) | e < 10 | e < 25 | n |",
-                "|---|---:|---:|---:|---:|---:|",
-                _rotation_lines(sym["parts"], "all parts"),
-                _rotation_lines(sym["objects"], "objects (fused)"),
-                *(_rotation_lines(s, c) for c, s in sym["per_class"].items()),
+                *_rotation_table(sym),
             ]
         plot_rotation_curves(rot, out / "rotation_curve.png")
     for key in (k for k in keys if not k.endswith("_served")):

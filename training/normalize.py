@@ -98,11 +98,8 @@ def up_rotation(up: str) -> np.ndarray:
     return trimesh.geometry.align_vectors(sign * np.asarray(_AXES[axis]), _AXES["z"])[:3, :3]
 
 
-def _part_centroid_xy(vertices: np.ndarray, part_mesh: PartMesh, part: str, others: bool = False) -> np.ndarray | None:
-    """Area-weighted x/y centroid of the faces of ``part`` (of every other part with ``others``), or None."""
+def _part_centroid_xy(vertices: np.ndarray, part_mesh: PartMesh, part: str) -> np.ndarray | None:
     mask = part_mesh.face_parts == FULL_PART_INDEX[f"{part_mesh.class_name}.{part}"]
-    if others:
-        mask = ~mask
     if not mask.any():
         return None
     tri = vertices[part_mesh.mesh.faces[mask]]

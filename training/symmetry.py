@@ -24,6 +24,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from service.fusion import angular_error
+from training.shapes.primitives import rot_z
 
 #: Order of an instance that looks the same at every angle about z.
 CONTINUOUS = 0
@@ -32,11 +33,6 @@ ORDERS = tuple(range(12, 1, -1))
 #: Angles (degrees) that no n-fold object with n <= 12 is invariant under: all pass = continuous.
 _IRRATIONAL_ANGLES = (13.0, 47.0, 101.0)
 SYMMETRY_FILE = "symmetry.json"
-
-
-def _rot_z(degrees: float) -> np.ndarray:
-    c, s = np.cos(np.deg2rad(degrees)), np.sin(np.deg2rad(degrees))
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class SymmetryProbe:
@@ -57,7 +53,7 @@ class SymmetryProbe:
 
     def distance(self, degrees: float) -> float:
         """Largest over parts of the mean distance (metres) from the rotated samples of a part to that part."""
-        rotated = self.points @ _rot_z(degrees).T
+        rotated = self.points @ rot_z(np.deg2rad(degrees)).T
         worst = 0.0
         for part in np.unique(self.labels):
             tree = self.trees.get(int(part))
