@@ -6,12 +6,17 @@ uvicorn worker processes as those variables, where :func:`service.api.app.create
 
 from __future__ import annotations
 
+import contextlib
 import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import typer
 
 from service.api.logging import log_config
+from service.api.metrics import MULTIPROC_DIR_ENV
 from service.api.settings import Settings, SettingsError
 
 app = typer.Typer(
@@ -66,17 +71,34 @@ def serve(
     if not settings.model.is_file():
         raise typer.BadParameter(f"model file not found: {settings.model}", param_hint="--model")
     os.environ.update(settings.to_env())
-    uvicorn.run(
-        "service.api.app:create_app",
-        factory=True,
-        host=settings.host,
-        port=settings.port,
-        workers=settings.workers,
-        log_config=log_config(settings.log_level),
-        access_log=False,
-        timeout_graceful_shutdown=int(settings.shutdown_timeout_s),
-        proxy_headers=False,
-    )
+    with _shared_metrics(settings.workers):
+        uvicorn.run(
+            "service.api.app:create_app",
+            factory=True,
+            host=settings.host,
+            port=settings.port,
+            workers=settings.workers,
+            log_config=log_config(settings.log_level),
+            access_log=False,
+            timeout_graceful_shutdown=int(settings.shutdown_timeout_s),
+            proxy_headers=False,
+        )
+
+
+@contextlib.contextmanager
+def _shared_metrics(workers: int) -> Iterator[None]:
+    """With several workers, a fresh ``PROMETHEUS_MULTIPROC_DIR`` for their shared metrics, removed at the end
+    (one the caller set is used as it is and kept)."""
+    if workers <= 1 or os.environ.get(MULTIPROC_DIR_ENV):
+        yield
+        return
+    folder = tempfile.mkdtemp(prefix="part-serve-metrics-")
+    os.environ[MULTIPROC_DIR_ENV] = folder
+    try:
+        yield
+    finally:
+        del os.environ[MULTIPROC_DIR_ENV]
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @app.command("openapi")

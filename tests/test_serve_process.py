@@ -1,4 +1,5 @@
-"""``part-serve`` as a real process on a free TCP port: serving, JSON logs, graceful shutdown on SIGTERM."""
+"""``part-serve`` as a real process on a free TCP port: serving, JSON logs, graceful shutdown on SIGTERM,
+metrics summed over several workers."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections import Counter
 
 import httpx
 import pytest
@@ -24,25 +26,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.fixture
-def server(tiny_model_path):
-    """``part-serve`` on a free port, logging at info level."""
+def _start(model, *flags: str) -> tuple[subprocess.Popen, str]:
+    """``part-serve`` on a free port, logging at info level, once it answers ready."""
     port = _free_port()
-    env = os.environ | {"PART_LOG_LEVEL": "info"}
-    cmd = [
-        sys.executable,
-        "-m",
-        "service.cli",
-        "--port",
-        str(port),
-        "--model",
-        str(tiny_model_path),
-        "--threads",
-        "1",
-    ]
+    env = {k: v for k, v in os.environ.items() if k != "PROMETHEUS_MULTIPROC_DIR"} | {"PART_LOG_LEVEL": "info"}
+    cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(model), "--threads", "1", *flags]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
             if httpx.get(f"{url}/v1/health/ready", timeout=1).status_code == 200:
@@ -54,6 +45,12 @@ def server(tiny_model_path):
     else:
         proc.kill()
         pytest.fail("part-serve did not become ready")
+    return proc, url
+
+
+@pytest.fixture
+def server(tiny_model_path):
+    proc, url = _start(tiny_model_path)
     yield proc, url
     if proc.poll() is None:
         proc.kill()
@@ -105,3 +102,28 @@ def test_refuses_a_missing_model(tmp_path):
     cmd = [sys.executable, "-m", "service.cli", "--model", str(tmp_path / "none.onnx")]
     result = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and "model file not found" in result.stderr
+
+
+def _sample(text: str, name: str, **labels: str) -> float:
+    """Sum of the samples of metric ``name`` whose labels include ``labels``."""
+    total = 0.0
+    for line in text.splitlines():
+        if line.split("{")[0].split(" ")[0] == name and all(f'{k}="{v}"' in line for k, v in labels.items()):
+            total += float(line.rsplit(" ", 1)[1])
+    return total
+
+
+def test_metrics_are_summed_over_workers(tiny_model_path):
+    proc, url = _start(tiny_model_path, "--workers", "2")
+    try:
+        for _ in range(40):  # a new connection each, which either worker may accept
+            assert httpx.get(f"{url}/v1/health/live", timeout=10).status_code == 200
+        text = httpx.get(f"{url}/metrics", timeout=10).text
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(30)
+    logs = [json.loads(line) for line in proc.stderr.read().splitlines() if line.startswith("{")]
+    by_worker = Counter(e["pid"] for e in logs if e["message"] == "request" and e["path"] == "/v1/health/live")
+    assert len(by_worker) == 2 and sum(by_worker.values()) == 40, by_worker  # both workers served some
+    assert _sample(text, "part_http_requests_total", endpoint="/v1/health/live", status="200") == 40, text
+    assert _sample(text, "part_http_requests_in_flight") == 1  # the /metrics request itself

@@ -110,6 +110,7 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
         if loading is not None and not loading.done():
             loading.cancel()
         await asyncio.to_thread(state.close)
+        state.metrics.worker_exited()
         _log.info("shut down")
 
     app = FastAPI(

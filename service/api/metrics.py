@@ -1,11 +1,18 @@
 """Prometheus metrics of one app instance (own registry, so several apps can live in one process).
 
-With ``--workers > 1`` every worker process exposes its own counts on ``/metrics``.
+With ``--workers > 1`` the workers share their counts through prometheus-client's multiprocess mode:
+``part-serve`` points ``PROMETHEUS_MULTIPROC_DIR`` at a fresh folder before the workers start, every
+worker writes its values there, and ``/metrics`` on any worker answers the sum over all of them.
 """
 
 from __future__ import annotations
 
-from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest
+import os
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, multiprocess
+
+#: The environment variable that switches prometheus-client to multiprocess mode (read at its import).
+MULTIPROC_DIR_ENV = "PROMETHEUS_MULTIPROC_DIR"
 
 _LATENCY_BUCKETS = (0.002, 0.005, 0.01, 0.015, 0.025, 0.04, 0.06, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0)
 _COUNT_BUCKETS = (1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024)
@@ -29,7 +36,12 @@ class Metrics:
             buckets=_LATENCY_BUCKETS,
             registry=self.registry,
         )
-        self.in_flight = Gauge("part_http_requests_in_flight", "HTTP requests being served.", registry=self.registry)
+        self.in_flight = Gauge(
+            "part_http_requests_in_flight",
+            "HTTP requests being served.",
+            multiprocess_mode="livesum",
+            registry=self.registry,
+        )
         self.batch_parts = Histogram(
             "part_batch_parts",
             "Parts (rows) per batched model call.",
@@ -72,4 +84,15 @@ class Metrics:
         self.latency.labels(endpoint=endpoint).observe(seconds)
 
     def exposition(self) -> bytes:
+        """The text exposition: this instance's registry, or every worker's values in multiprocess mode."""
+        if os.environ.get(MULTIPROC_DIR_ENV):
+            registry = CollectorRegistry()
+            multiprocess.MultiProcessCollector(registry)
+            return generate_latest(registry)
         return generate_latest(self.registry)
+
+    @staticmethod
+    def worker_exited() -> None:
+        """In multiprocess mode, drop this process's live gauges (its requests in flight) from the sum."""
+        if os.environ.get(MULTIPROC_DIR_ENV):
+            multiprocess.mark_process_dead(os.getpid())
