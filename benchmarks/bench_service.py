@@ -2,10 +2,16 @@
 
 Starts ``part-serve`` (``--model``, default the shipped ``models/part-perception.onnx`` if it exists, else
 the tiny test fixture model), sends a 640x480 frame with 4 parts as multipart requests from an httpx
-async client, and prints p50/p95/p99 latency (ms) and frames/s at concurrency 1, 8 and 32, beside the
-pure onnxruntime time of the same 4 parts (ratio end-to-end / model), the server's peak RSS, and the
-same concurrencies with cross-request batching off (``--max-batch 4``). ``--duration S`` adds a soak
-at concurrency 8 reporting errors and RSS growth.
+load generator, and prints p50/p95/p99 latency (ms) and frames/s at concurrency 1, 8 and 32, beside the
+pure onnxruntime time of the same 4 parts (ratio end-to-end / model), the CPU time the server and the
+load generator spent per frame, the server's peak RSS, and the same concurrencies with cross-request
+batching off (``--max-batch 4``). ``--duration S`` adds a soak at concurrency 8 reporting errors and
+RSS growth.
+
+The load generator shares the machine's cores with the server. ``--client raw`` (default) sends one
+prebuilt request (httpx's multipart encoding, built once) over keep-alive connections and reads each
+response's status and body, as wrk-style tools do, so it takes little CPU from the server;
+``--client httpx`` builds every request with an httpx async client, as a Python robot client would.
 
     python benchmarks/bench_service.py                      # short run
     python benchmarks/bench_service.py --duration 120       # the full check with a 2-minute soak
@@ -15,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import functools
 import os
 import signal
@@ -89,6 +96,17 @@ def _sample_rss(samples: list[float], pid: int) -> None:
     samples.append(rss_mb(pid))
 
 
+def cpu_ms(pid: int) -> float:
+    """User + system CPU time (ms) of process ``pid`` and its child processes (uvicorn's workers)."""
+    children = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    total = 0
+    for p in [pid, *map(int, children)]:
+        with contextlib.suppress(OSError):
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])
+    return total / os.sysconf("SC_CLK_TCK") * 1000
+
+
 def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -120,6 +138,50 @@ def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
     raise RuntimeError("server did not become ready")
 
 
+def _payload(files: dict[str, bytes]) -> dict:
+    return {k: (f"{k}.png", v, "image/png") for k, v in files.items()}
+
+
+def raw_request(url: str, files: dict[str, bytes]) -> bytes:
+    """The perceive request as HTTP/1.1 bytes, multipart-encoded once by httpx."""
+    request = httpx.Request("POST", f"{url}/v1/perceive", files=_payload(files))
+    body = request.read()
+    head = (
+        f"POST /v1/perceive HTTP/1.1\r\nHost: {request.url.netloc.decode()}\r\n"
+        f"Content-Type: {request.headers['content-type']}\r\nContent-Length: {len(body)}\r\n\r\n"
+    )
+    return head.encode() + body
+
+
+class RawConnection:
+    """One keep-alive connection sending a prebuilt request; :meth:`post` returns the response status."""
+
+    def __init__(self, url: str, request: bytes):
+        parsed = httpx.URL(url)
+        self.host, self.port, self.request = parsed.host, parsed.port, request
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+
+    async def post(self) -> int:
+        if self.writer is None:
+            self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
+        self.writer.write(self.request)
+        await self.writer.drain()
+        head = (await self.reader.readuntil(b"\r\n\r\n")).decode("latin-1").split("\r\n")
+        lengths = [int(h.split(":", 1)[1]) for h in head[1:] if h.lower().startswith("content-length:")]
+        if len(lengths) != 1:
+            raise ValueError(f"response without a content-length: {head[0]}")
+        await self.reader.readexactly(lengths[0])
+        return int(head[0].split()[1])
+
+    async def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+            with contextlib.suppress(OSError):
+                await self.writer.wait_closed()
+        self.reader = self.writer = None
+
+
 async def load(
     url: str,
     files: dict[str, bytes],
@@ -127,26 +189,34 @@ async def load(
     requests: int | None,
     duration: float | None,
     on_tick=None,
+    client: str = "raw",
 ) -> dict:
-    """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds)."""
+    """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds) with the
+    ``raw`` or the ``httpx`` load generator."""
     latencies, errors, sent = [], 0, 0
-    payload = {k: (f"{k}.png", v, "image/png") for k, v in files.items()}
+    payload, prebuilt = _payload(files), raw_request(url, files)
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
     end = time.perf_counter() + duration if duration else None
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=30) as client:
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=30) as http:
 
         async def worker():
             nonlocal errors, sent
+            connection = RawConnection(url, prebuilt)
             while (end is None and sent < requests) or (end is not None and time.perf_counter() < end):
                 sent += 1
                 t0 = time.perf_counter()
                 try:
-                    response = await client.post("/v1/perceive", files=payload)
-                    ok = response.status_code == 200
-                except httpx.HTTPError:
+                    if client == "raw":
+                        status = await asyncio.wait_for(connection.post(), 30)
+                    else:
+                        status = (await http.post("/v1/perceive", files=payload)).status_code
+                    ok = status == 200
+                except (httpx.HTTPError, OSError, ValueError, asyncio.IncompleteReadError, TimeoutError):
                     ok = False
+                    await connection.close()
                 latencies.append((time.perf_counter() - t0) * 1000)
                 errors += not ok
+            await connection.close()
 
         async def ticker():
             while on_tick is not None:
@@ -169,9 +239,30 @@ async def load(
     }
 
 
-def run_levels(url: str, files: dict[str, bytes], levels: list[int], per_level: int) -> dict[int, dict]:
-    asyncio.run(load(url, files, 4, 40, None))  # warm-up
-    return {c: asyncio.run(load(url, files, c, max(per_level, 10 * c), None)) for c in levels}
+def check_answer(url: str, files: dict[str, bytes]) -> None:
+    """The benchmark's frame gets a real answer: one object, its 4 parts classified."""
+    response = httpx.post(f"{url}/v1/perceive", files=_payload(files), timeout=30)
+    response.raise_for_status()
+    parts = response.json()["objects"][0]["parts"]
+    if len(parts) != 4 or any(p["status"] != "classified" for p in parts):
+        raise RuntimeError(f"unexpected answer: {response.text[:500]}")
+
+
+def run_levels(
+    url: str, files: dict[str, bytes], levels: list[int], per_level: int, pid: int | None = None, client: str = "raw"
+) -> dict[int, dict]:
+    """``load`` at each concurrency after a warm-up; with the server's ``pid``, also its CPU ms per frame and
+    the load generator's (this process)."""
+    check_answer(url, files)
+    asyncio.run(load(url, files, 4, 40, None, client=client))  # warm-up
+    results = {}
+    for c in levels:
+        server0, client0 = (cpu_ms(pid) if pid else 0.0), time.process_time()
+        results[c] = asyncio.run(load(url, files, c, max(per_level, 10 * c), None, client=client))
+        n = results[c]["n"]
+        results[c]["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
+        results[c]["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
+    return results
 
 
 def main() -> None:
@@ -182,6 +273,7 @@ def main() -> None:
     parser.add_argument("--duration", type=float, default=0, help="soak seconds at concurrency 8 (0 = no soak)")
     parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
     parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
+    parser.add_argument("--client", choices=["raw", "httpx"], default="raw", help="load generator (see above)")
     args = parser.parse_args()
     # A SIGTERM (timeout, kill) unwinds through the finally blocks, so the servers started here stop too.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -198,7 +290,10 @@ def main() -> None:
     files = encode(arrays)
     onnx_ms = model_time_ms(model, arrays)
     cpus = os.cpu_count()
-    print(f"frame: 640x480, 4 parts; onnxruntime alone (4 parts, 1 thread): {onnx_ms:.2f} ms; cpus: {cpus}")
+    print(
+        f"frame: 640x480, 4 parts; onnxruntime alone (4 parts, 1 thread): {onnx_ms:.2f} ms; cpus: {cpus}; "
+        f"load generator: {args.client}"
+    )
 
     configs = [("batching on", args.server_args.split())]
     if not args.no_compare:
@@ -208,20 +303,21 @@ def main() -> None:
         proc = start_server(model, port, extra)
         url = f"http://127.0.0.1:{port}"
         try:
-            results = run_levels(url, files, args.levels, args.requests)
+            results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
-            header = ("conc", "n", "err", "p50 ms", "p95 ms", "p99 ms", "frames/s", "p50/onnx")
-            print(" ".join(f"{h:>{w}}" for h, w in zip(header, (5, 6, 4, 8, 8, 8, 9, 9), strict=True)))
+            header = ("conc", "n", "err", "p50 ms", "p95 ms", "p99 ms", "frames/s", "p50/onnx", "server", "client")
+            widths = (5, 6, 4, 8, 8, 8, 9, 9, 7, 7)
+            print(" ".join(f"{h:>{w}}" for h, w in zip(header, widths, strict=True)) + "  (CPU ms per frame)")
             for c, r in results.items():
                 print(
                     f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['p50']:>8.2f} {r['p95']:>8.2f} {r['p99']:>8.2f} "
-                    f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f}"
+                    f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f} {r['server_cpu_ms']:>7.1f} {r['client_cpu_ms']:>7.1f}"
                 )
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
             if args.duration and label == "batching on":
                 samples: list[float] = []
                 tick = functools.partial(_sample_rss, samples, proc.pid)
-                soak = asyncio.run(load(url, files, 8, None, args.duration, tick))
+                soak = asyncio.run(load(url, files, 8, None, args.duration, tick, client=args.client))
                 settle = samples[max(1, len(samples) // 10)] if len(samples) > 1 else samples[0]
                 print(
                     f"\nsoak {args.duration:.0f} s at c=8: {soak['n']} requests, {soak['errors']} errors, "
