@@ -4,9 +4,10 @@ Starts ``part-serve`` (``--model``, default the shipped ``models/part-perception
 the tiny test fixture model), sends a 640x480 frame with 4 parts as multipart requests from an httpx
 load generator, and prints p50/p95/p99 latency (ms) and frames/s at concurrency 1, 8 and 32, beside the
 pure onnxruntime time of the same 4 parts (ratio end-to-end / model), the CPU time the server and the
-load generator spent per frame, the server's peak RSS, and the same concurrencies with cross-request
-batching off (``--max-batch 4``). ``--duration S`` adds a soak at concurrency 8 reporting errors and
-RSS growth.
+load generator spent per frame, the share of CPU time the hypervisor gave to other guests meanwhile
+("steal": on a shared host the figures swing with it), the server's peak RSS, and the same
+concurrencies with cross-request batching off (``--max-batch 4``). ``--duration S`` adds a soak at
+concurrency 8 reporting errors and RSS growth.
 
 The load generator shares the machine's cores with the server. ``--client raw`` (default) sends one
 prebuilt request (httpx's multipart encoding, built once) over keep-alive connections and reads each
@@ -105,6 +106,12 @@ def cpu_ms(pid: int) -> float:
             fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
             total += int(fields[11]) + int(fields[12])
     return total / os.sysconf("SC_CLK_TCK") * 1000
+
+
+def cpu_ticks() -> tuple[int, int]:
+    """(steal, total) jiffies of all CPUs from /proc/stat: time the hypervisor gave to other guests."""
+    fields = [int(v) for v in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    return fields[7], sum(fields[:8])
 
 
 def free_port() -> int:
@@ -257,9 +264,10 @@ def run_levels(
     asyncio.run(load(url, files, 4, 40, None, client=client))  # warm-up
     results = {}
     for c in levels:
-        server0, client0 = (cpu_ms(pid) if pid else 0.0), time.process_time()
+        server0, client0, ticks0 = (cpu_ms(pid) if pid else 0.0), time.process_time(), cpu_ticks()
         results[c] = asyncio.run(load(url, files, c, max(per_level, 10 * c), None, client=client))
-        n = results[c]["n"]
+        n, ticks1 = results[c]["n"], cpu_ticks()
+        results[c]["steal"] = (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1)
         results[c]["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
         results[c]["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
     return results
@@ -305,25 +313,31 @@ def main() -> None:
         try:
             results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
-            header = ("conc", "n", "err", "p50 ms", "p95 ms", "p99 ms", "frames/s", "p50/onnx", "server", "client")
-            widths = (5, 6, 4, 8, 8, 8, 9, 9, 7, 7)
+            header = ("conc", "n", "err", "p50 ms", "p95 ms", "p99 ms", "frames/s", "p50/onnx")
+            header += ("server", "client", "steal")
+            widths = (5, 6, 4, 8, 8, 8, 9, 9, 7, 7, 6)
             print(" ".join(f"{h:>{w}}" for h, w in zip(header, widths, strict=True)) + "  (CPU ms per frame)")
             for c, r in results.items():
                 print(
                     f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['p50']:>8.2f} {r['p95']:>8.2f} {r['p99']:>8.2f} "
-                    f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f} {r['server_cpu_ms']:>7.1f} {r['client_cpu_ms']:>7.1f}"
+                    f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f} {r['server_cpu_ms']:>7.1f} "
+                    f"{r['client_cpu_ms']:>7.1f} {r['steal']:>6.0%}"
                 )
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
             if args.duration and label == "batching on":
                 samples: list[float] = []
                 tick = functools.partial(_sample_rss, samples, proc.pid)
+                ticks0 = cpu_ticks()
                 soak = asyncio.run(load(url, files, 8, None, args.duration, tick, client=args.client))
+                ticks1 = cpu_ticks()
+                steal = (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1)
                 settle = samples[max(1, len(samples) // 10)] if len(samples) > 1 else samples[0]
                 print(
                     f"\nsoak {args.duration:.0f} s at c=8: {soak['n']} requests, {soak['errors']} errors, "
                     f"p50 {soak['p50']:.2f} ms, p99 {soak['p99']:.2f} ms, {soak['fps']:.1f} frames/s; RSS "
                     f"{settle:.0f} MB after warm-up -> {samples[-1]:.0f} MB at the end "
-                    f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB"
+                    f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB; "
+                    f"steal {steal:.0%}"
                 )
         finally:
             proc.terminate()
