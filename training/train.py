@@ -347,7 +347,10 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         "minutes": (time.monotonic() - t_start) / 60,
         "weights_sha256": weights_sha256(net),
     }
-    print(f"rank {rank} done: {json.dumps(summary)}", flush=True)
+    # One write of the whole line: with unbuffered stdout print() writes text and newline separately, and
+    # the ranks' lines, sharing one pipe, could interleave.
+    sys.stdout.write(f"rank {rank} done: {json.dumps(summary)}\n")
+    sys.stdout.flush()
     return summary
 
 
