@@ -231,9 +231,9 @@ async def load(
                 await asyncio.sleep(1.0)
 
         tick = asyncio.create_task(ticker())
-        t0 = time.perf_counter()
+        t0, ticks0 = time.perf_counter(), cpu_ticks()
         await asyncio.gather(*(worker() for _ in range(concurrency)))
-        elapsed = time.perf_counter() - t0
+        elapsed, ticks1 = time.perf_counter() - t0, cpu_ticks()
         tick.cancel()
     lat = np.array(latencies)
     return {
@@ -243,6 +243,7 @@ async def load(
         "p95": np.percentile(lat, 95),
         "p99": np.percentile(lat, 99),
         "fps": len(lat) / elapsed,
+        "steal": (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1),
     }
 
 
@@ -264,10 +265,9 @@ def run_levels(
     asyncio.run(load(url, files, 4, 40, None, client=client))  # warm-up
     results = {}
     for c in levels:
-        server0, client0, ticks0 = (cpu_ms(pid) if pid else 0.0), time.process_time(), cpu_ticks()
+        server0, client0 = (cpu_ms(pid) if pid else 0.0), time.process_time()
         results[c] = asyncio.run(load(url, files, c, max(per_level, 10 * c), None, client=client))
-        n, ticks1 = results[c]["n"], cpu_ticks()
-        results[c]["steal"] = (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1)
+        n = results[c]["n"]
         results[c]["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
         results[c]["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
     return results
@@ -327,17 +327,14 @@ def main() -> None:
             if args.duration and label == "batching on":
                 samples: list[float] = []
                 tick = functools.partial(_sample_rss, samples, proc.pid)
-                ticks0 = cpu_ticks()
                 soak = asyncio.run(load(url, files, 8, None, args.duration, tick, client=args.client))
-                ticks1 = cpu_ticks()
-                steal = (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1)
                 settle = samples[max(1, len(samples) // 10)] if len(samples) > 1 else samples[0]
                 print(
                     f"\nsoak {args.duration:.0f} s at c=8: {soak['n']} requests, {soak['errors']} errors, "
                     f"p50 {soak['p50']:.2f} ms, p99 {soak['p99']:.2f} ms, {soak['fps']:.1f} frames/s; RSS "
                     f"{settle:.0f} MB after warm-up -> {samples[-1]:.0f} MB at the end "
                     f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB; "
-                    f"steal {steal:.0%}"
+                    f"steal {soak['steal']:.0%}"
                 )
         finally:
             proc.terminate()

@@ -16,6 +16,7 @@ from collections import Counter
 import httpx
 import pytest
 
+from service.api.metrics import MULTIPROC_DIR_ENV
 from tests.api_fixtures import encode_frame, multipart, synthetic_frame
 from tests.conftest import REPO
 
@@ -29,7 +30,7 @@ def _free_port() -> int:
 def _start(model, *flags: str) -> tuple[subprocess.Popen, str]:
     """``part-serve`` on a free port, logging at info level, once it answers ready."""
     port = _free_port()
-    env = {k: v for k, v in os.environ.items() if k != "PROMETHEUS_MULTIPROC_DIR"} | {"PART_LOG_LEVEL": "info"}
+    env = {k: v for k, v in os.environ.items() if k != MULTIPROC_DIR_ENV} | {"PART_LOG_LEVEL": "info"}
     cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(model), "--threads", "1", *flags]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     url = f"http://127.0.0.1:{port}"
