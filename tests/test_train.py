@@ -137,6 +137,15 @@ def test_training_is_reproducible_and_resumable(synthetic_data, tmp_path):
     assert differs["weights_sha256"] != whole["weights_sha256"]
 
 
+def test_augmented_training_is_reproducible_and_changes_the_run(synthetic_data, tmp_path):
+    base = dict(data=str(synthetic_data), epochs=2, **TINY)
+    augment = {"jitter_shift": 3.0, "jitter_zoom": 0.1, "rotation_sigma": 5.0}
+    runs = [train(TrainConfig(out=str(tmp_path / d), **(base | augment))) for d in "ab"]
+    plain = train(TrainConfig(out=str(tmp_path / "c"), **base))
+    assert runs[0]["weights_sha256"] == runs[1]["weights_sha256"] != plain["weights_sha256"]
+    assert torch.load(tmp_path / "a" / "ckpt.pt", weights_only=False)["config"]["jitter_shift"] == 3.0
+
+
 def test_time_limit_stops_gracefully(synthetic_data, tmp_path):
     cfg = TrainConfig(data=str(synthetic_data), out=str(tmp_path), epochs=50, time_limit_min=1e-4, **TINY)
     summary = train(cfg)

@@ -124,6 +124,11 @@ def train(
     conv_channels: str = typer.Option("16,32", "--conv-channels", help="Channels of the two conv modules."),
     hidden: int = typer.Option(256, "--hidden", help="Width of the shared fully connected layer."),
     dropout: float = typer.Option(0.5, "--dropout", help="Dropout before the fully connected layer."),
+    jitter_shift: float = typer.Option(0.0, "--jitter-shift", help="Crop jitter: most shift, crop pixels."),
+    jitter_zoom: float = typer.Option(0.0, "--jitter-zoom", help="Crop jitter: most zoom (0.1 = +-10%)."),
+    rotation_sigma: float = typer.Option(
+        0.0, "--rotation-sigma", help="Soft binned-rotation targets: Gaussian sigma, degrees (0 = one-hot)."
+    ),
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/ckpt.pt."),
     lr_sweep: bool = typer.Option(False, "--lr-sweep", help="Sweep lr 1e-1 ... 1e-6 instead (short runs)."),
     sweep_epochs: int = typer.Option(1, "--sweep-epochs", help="Epochs of each sweep run."),
@@ -152,6 +157,9 @@ def train(
         conv_channels=tuple(int(c) for c in _names(conv_channels)),
         hidden=hidden,
         dropout=dropout,
+        jitter_shift=jitter_shift,
+        jitter_zoom=jitter_zoom,
+        rotation_sigma=rotation_sigma,
         command=_command(),
     )
     if lr_sweep:

@@ -17,6 +17,7 @@ from torch.utils.data import Dataset
 
 from service.labels import FULL_TO_REDUCED
 from service.samples import CROP_SIZE, ObjectCrop, channel_statistics, part_inputs
+from training.augment import jitter_crops
 from training.dataset import load_split
 
 _FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED, dtype=np.int64)
@@ -36,6 +37,9 @@ class PartsDataset(Dataset):
     ``arrays``: the dict :func:`training.dataset.load_split` returns. ``channels``: input channel names.
     ``mean``/``scale``: normalisation statistics (None = return raw inputs).
     ``rotation_bins``: bins of the ``rotation_bin`` target (bin ``k`` covers ``[k w, (k + 1) w)`` degrees).
+    ``jitter``: (most shift in crop pixels, most zoom) of :func:`training.augment.jitter_crops`, applied to
+    every batch :meth:`inputs` builds; (0, 0) = none. Its random draws depend on ``seed``, the epoch
+    (:meth:`set_epoch`) and the batch's indices only, so a run is reproducible.
     """
 
     def __init__(
@@ -45,8 +49,12 @@ class PartsDataset(Dataset):
         mean: np.ndarray | None = None,
         scale: np.ndarray | None = None,
         rotation_bins: int = 36,
+        jitter: tuple[float, float] = (0.0, 0.0),
+        seed: int = 0,
     ) -> None:
         self.channels = tuple(channels)
+        self.jitter = tuple(jitter)
+        self.seed, self.epoch = seed, 0
         self.dense = arrays["dense"]
         self.object_mask = arrays["object_mask"]
         self.part_masks = arrays["part_masks"]
@@ -96,13 +104,22 @@ class PartsDataset(Dataset):
             out[k] = part_inputs(crop, self.channels)[0]
         return out
 
+    def set_epoch(self, epoch: int) -> None:
+        """Draw this epoch's crop jitter (as ``DistributedSampler.set_epoch`` draws its order)."""
+        self.epoch = epoch
+
     def inputs(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
-        """Network inputs: raw inputs normalised with the dataset's statistics (raw if it has none).
+        """Network inputs: raw inputs, crop-jittered if the dataset has ``jitter``, normalised with the
+        dataset's statistics (raw if it has none).
 
         Normalises in place, the same float32 ``(raw - mean) / scale`` as :func:`service.samples.normalise`
         (bit for bit, tested) without its temporaries: it was half the cost of a training batch's fetch.
         """
         raw = self.raw(indices)
+        if any(self.jitter):
+            first = int(indices[0]) if len(indices) else 0
+            rng = np.random.default_rng([self.seed, self.epoch, first, len(indices)])
+            raw = jitter_crops(raw, rng, *self.jitter)
         if self.mean is not None:
             raw -= self.mean[None, :, None, None]
             raw /= self.scale[None, :, None, None]

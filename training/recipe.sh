@@ -26,6 +26,11 @@ TRAIN_MIN=${TRAIN_MIN:-45}
 EPOCHS=${EPOCHS:-30}
 LR=${LR:-1e-3}
 NPROC=${NPROC:-2}
+# Augmentation (off = the paper's protocol): crop jitter (most shift in crop pixels, most zoom) and soft
+# rotation targets (Gaussian sigma in degrees); see training/augment.py.
+JITTER_SHIFT=${JITTER_SHIFT:-0}
+JITTER_ZOOM=${JITTER_ZOOM:-0}
+ROTATION_SIGMA=${ROTATION_SIGMA:-0}
 # Exported weights: "model" (the last epoch, as shipped) or "best_model" (lowest validation loss).
 WEIGHTS=${WEIGHTS:-model}
 # The same test scenes with one clean segment per visible part: the paper's protocol.
@@ -44,7 +49,8 @@ fi
 
 step "train into $RUN (at most $TRAIN_MIN min)"
 train_args=(train --data "$DATA" --out "$RUN" --epochs "$EPOCHS" --lr "$LR" --seed "$SEED"
-            --time-limit-min "$TRAIN_MIN")
+            --time-limit-min "$TRAIN_MIN" --jitter-shift "$JITTER_SHIFT" --jitter-zoom "$JITTER_ZOOM"
+            --rotation-sigma "$ROTATION_SIGMA")
 if [ "${RESUME:-0}" = 1 ] && [ -f "$RUN/ckpt.pt" ]; then
     train_args+=(--resume)
 fi

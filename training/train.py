@@ -6,6 +6,8 @@ trains on its DistributedSampler share, gradients are averaged, and only rank 0 
 
 Loss = sum over the selected heads of their cross-entropies; a regression rotation head adds the mean
 symmetric angular error in units of 180 degrees (so it lies in [0, 1] like a probability loss).
+Optional augmentation (``training.augment``): crop jitter of the training inputs (``jitter_shift`` crop
+pixels, ``jitter_zoom``) and soft binned-rotation targets (``rotation_sigma`` degrees); off by default.
 Every epoch ``OUT/ckpt.pt`` is rewritten with the latest state (for ``--resume``) and the weights of
 the best validation epoch (what ``part-train export`` ships).
 """
@@ -31,6 +33,7 @@ from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, Seque
 from tqdm import tqdm
 
 from service.samples import expand_channels
+from training.augment import soft_rotation_targets
 from training.dataset import load_split
 from training.net import NetConfig, PartNet, angular_error
 from training.parts_data import PartsDataset, data_hash
@@ -65,6 +68,9 @@ class TrainConfig:
     stat_samples: int = 5000
     max_train_parts: int | None = None
     max_val_parts: int | None = None
+    jitter_shift: float = 0.0
+    jitter_zoom: float = 0.0
+    rotation_sigma: float = 0.0
     conv_channels: tuple[int, int] = (16, 32)
     hidden: int = 256
     dropout: float = 0.5
@@ -77,6 +83,8 @@ class TrainConfig:
             raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.patience < 1:
             raise ValueError("lr, batch_size, epochs and patience must be positive")
+        if self.jitter_shift < 0 or self.jitter_zoom < 0 or self.rotation_sigma < 0:
+            raise ValueError("jitter_shift, jitter_zoom and rotation_sigma must be >= 0")
 
     def net_config(self) -> NetConfig:
         return NetConfig(
@@ -90,12 +98,18 @@ class TrainConfig:
         )
 
 
-def head_losses(logits: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], cfg: NetConfig) -> dict:
-    """Per-head mean losses (scalars) of a batch."""
+def head_losses(
+    logits: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], cfg: NetConfig, rotation_sigma: float = 0.0
+) -> dict:
+    """Per-head mean losses (scalars) of a batch; ``rotation_sigma`` > 0 (degrees): binned rotation
+    against :func:`training.augment.soft_rotation_targets` instead of the one-hot bin."""
     losses = {}
     for head, out in logits.items():
         if head == "rotation" and cfg.rotation_mode == "regression":
             losses[head] = angular_error(out[:, 0], targets["rotation"]).mean() / 180.0
+        elif head == "rotation" and rotation_sigma > 0:
+            soft = soft_rotation_targets(targets["rotation"], cfg.rotation_bins, rotation_sigma)
+            losses[head] = F.cross_entropy(out, soft)
         elif head == "rotation":
             losses[head] = F.cross_entropy(out, targets["rotation_bin"])
         else:
@@ -157,7 +171,7 @@ def validate(net: PartNet, ds, cfg: TrainConfig, rank: int, world: int) -> dict[
     sums: dict[str, float] = {}
     for x, y in loader:
         logits = net(x)
-        losses = head_losses(logits, y, net.config)
+        losses = head_losses(logits, y, net.config, cfg.rotation_sigma)
         stats = {"loss": sum(losses.values()).item() * len(x)}
         stats |= {f"loss_{k}": v.item() * len(x) for k, v in losses.items()}
         stats |= head_scores(logits, y, net.config)
@@ -204,7 +218,13 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     channels = expand_channels(cfg.inputs)
     net_cfg = cfg.net_config()
     state = torch.load(ckpt_path, weights_only=False) if resume else None
-    train_ds = PartsDataset(load_split(Path(cfg.data), "train"), channels, rotation_bins=cfg.rotation_bins)
+    train_ds = PartsDataset(
+        load_split(Path(cfg.data), "train"),
+        channels,
+        rotation_bins=cfg.rotation_bins,
+        jitter=(cfg.jitter_shift, cfg.jitter_zoom),
+        seed=cfg.seed,
+    )
     if state is not None:
         mean, scale = np.asarray(state["mean"], np.float32), np.asarray(state["scale"], np.float32)
     else:
@@ -247,6 +267,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
     val_s, stopped, speed = 0.0, None, 0.0
     while epoch < cfg.epochs and stopped is None:
         sampler.set_epoch(epoch)
+        train_ds.set_epoch(epoch)
         torch.manual_seed(cfg.seed + 1000 * epoch + rank)  # dropout masks: reproducible per epoch and rank
         model.train()
         t_epoch, seen, sums = time.monotonic(), 0, {}
@@ -259,7 +280,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         )
         for x, y in bar:
             logits = model(x)
-            losses = head_losses(logits, y, net_cfg)
+            losses = head_losses(logits, y, net_cfg, cfg.rotation_sigma)
             loss = sum(losses.values())
             optimizer.zero_grad(set_to_none=True)
             loss.backward()

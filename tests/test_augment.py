@@ -1,0 +1,88 @@
+"""Training augmentation: crop jitter moves and scales samples as stated; soft rotation targets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from tests.test_train import write_synthetic_shards
+from training.augment import jitter_crops, jitter_indices, soft_rotation_targets
+from training.dataset import load_split
+from training.net import NetConfig
+from training.parts_data import PartsDataset
+from training.train import TrainConfig, head_losses
+
+
+def _dot(size: int = 96, row: int = 40, col: int = 50) -> np.ndarray:
+    raw = np.zeros((1, 2, size, size), np.float32)
+    raw[0, :, row, col] = (2.0, 0.5)
+    return raw
+
+
+def test_no_jitter_is_the_identity():
+    raw = np.random.default_rng(0).random((3, 6, 96, 96)).astype(np.float32)
+    out = jitter_crops(raw, np.random.default_rng(1), 0.0, 0.0)
+    assert np.array_equal(out, raw) and out is not raw
+
+
+def test_a_shift_moves_the_content_by_that_many_pixels():
+    rows, inside = jitter_indices(96, np.array([3.0, -2.0]), np.array([1.0, 1.0]))
+    assert np.array_equal(rows[0, 3:], np.arange(93)) and not inside[0, :3].any() and inside[0, 3:].all()
+    assert np.array_equal(rows[1, :94], np.arange(2, 96)) and not inside[1, 94:].any()
+
+
+def test_a_zoom_scales_about_the_centre_and_fills_outside_with_zero():
+    raw = np.ones((1, 1, 96, 96), np.float32)
+    rows, inside = jitter_indices(96, np.array([0.0]), np.array([0.5]))
+    kept = np.flatnonzero(inside[0])  # half size, centred: the whole crop squeezed into rows 24-71
+    assert kept.min() == 24 and kept.max() == 71 and rows[0, kept].min() == 0 and rows[0, kept].max() >= 94
+    rows, inside = jitter_indices(96, np.array([0.0]), np.array([2.0]))
+    assert inside[0].all() and rows[0].min() == 24 and rows[0].max() == 71  # the centre half, doubled
+    # zooming out leaves a zero border, never wraps content around
+    rng = np.random.default_rng(0)
+    out = jitter_crops(raw, rng, 0.0, 1.0)
+    assert set(np.unique(out)) <= {0.0, 1.0}
+
+
+def test_jitter_draws_each_sample_its_own_shift_within_the_bound():
+    raw = np.repeat(_dot(), 64, axis=0)
+    out = jitter_crops(raw, np.random.default_rng(3), 4.0, 0.0)
+    where = np.array([np.argwhere(o[0])[0] for o in out])  # the dot stays inside: 4 px from 40, 50
+    assert np.abs(where - [40, 50]).max() <= 4
+    assert len({tuple(w) for w in where}) > 10
+
+
+def test_the_dataset_jitters_reproducibly_per_epoch(tmp_path):
+    arrays = load_split(write_synthetic_shards(tmp_path, {"train": 8}), "train")
+    plain = PartsDataset(arrays, ("mask", "intensity"))
+    jittered = PartsDataset(arrays, ("mask", "intensity"), jitter=(4.0, 0.1), seed=7)
+    idx = [0, 1, 2, 3]
+    first = jittered.inputs(idx)
+    assert not np.array_equal(first, plain.inputs(idx))
+    assert np.array_equal(first, jittered.inputs(idx))  # the same epoch draws the same jitter
+    jittered.set_epoch(1)
+    assert not np.array_equal(first, jittered.inputs(idx))
+    assert np.array_equal(jittered.raw(idx), plain.raw(idx))  # statistics are taken unjittered
+
+
+def test_soft_rotation_targets_peak_at_the_true_bin_and_wrap_around():
+    soft = soft_rotation_targets(torch.tensor([5.0, 10.0, 359.0]), 36, 5.0)
+    assert torch.allclose(soft.sum(1), torch.ones(3))
+    assert soft[0].argmax() == 0 and torch.isclose(soft[0, 1], soft[0, 35])  # centred in bin 0
+    assert torch.isclose(soft[1, 0], soft[1, 1]) and soft[1, 0] > 0.45  # on the 0/1 edge: split
+    assert soft[2].argmax() == 35 and soft[2, 0] > soft[2, 34]  # 359 deg is next to bin 0
+
+
+def test_soft_targets_change_the_rotation_loss_only_when_asked():
+    cfg = NetConfig(in_channels=1, heads=("rotation",))
+    logits = {"rotation": torch.randn(4, 36)}
+    targets = {"rotation": torch.tensor([5.0, 95.0, 185.0, 355.0]), "rotation_bin": torch.tensor([0, 9, 18, 35])}
+    hard = head_losses(logits, targets, cfg)["rotation"]
+    assert torch.isclose(hard, torch.nn.functional.cross_entropy(logits["rotation"], targets["rotation_bin"]))
+    assert not torch.isclose(head_losses(logits, targets, cfg, rotation_sigma=5.0)["rotation"], hard)
+
+
+def test_negative_augmentation_settings_are_refused():
+    with pytest.raises(ValueError, match="jitter_shift"):
+        TrainConfig(data="x", jitter_shift=-1)
