@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # The whole recipe, from nothing to the shipped model: generate -> train -> export -> evaluate.
 #
-#   training/recipe.sh                      # defaults below: the shipped model, 72 min on a 2-core CPU machine
+#   training/recipe.sh                      # defaults below: the shipped model, about 83 min on a 2-core CPU machine
 #   TRAIN_MIN=10 SCENES=2000 training/recipe.sh   # a quick smaller run
 #
 # Budget on the 2-core machine: generating 25,000 training scenes ~25 min, training stops gracefully
-# after TRAIN_MIN minutes (keeping the best validation epoch), export < 1 min, evaluation ~3 min
-# (with the clean-segment test split, 1 min to generate, and the symmetry orders of the test meshes).
+# after TRAIN_MIN minutes (the checkpoint keeps the last and the best validation epoch), export < 1 min,
+# evaluation ~3 min (with the clean-segment test split, 1 min to generate, and the symmetry orders of
+# the test meshes).
 # Steps are skipped when their output exists (delete it to redo); RESUME=1 continues a stopped run.
 # Training runs data parallel, NPROC processes x 1 thread (torchrun, gloo): on the shared 2-core machine
 # that measured 520-555 samples/s against 437 for one process x 1 thread and 112 for one x 2 threads
@@ -19,18 +20,18 @@ DATA=${DATA:-data/paper}
 RUN=${RUN:-runs/part-net}
 MODEL=${MODEL:-models/part-perception.onnx}
 NAME=${NAME:-part-perception}
-VERSION=${VERSION:-1.1.0}
+VERSION=${VERSION:-1.2.0}
 SCENES=${SCENES:-25000}
 SEED=${SEED:-0}
-TRAIN_MIN=${TRAIN_MIN:-45}
+TRAIN_MIN=${TRAIN_MIN:-57}
 EPOCHS=${EPOCHS:-30}
 LR=${LR:-1e-3}
 NPROC=${NPROC:-2}
-# Augmentation (off = the paper's protocol): crop jitter (most shift in crop pixels, most zoom) and soft
-# rotation targets (Gaussian sigma in degrees); see training/augment.py.
-JITTER_SHIFT=${JITTER_SHIFT:-0}
-JITTER_ZOOM=${JITTER_ZOOM:-0}
-ROTATION_SIGMA=${ROTATION_SIGMA:-0}
+# Augmentation (0 = off, the paper's protocol): crop jitter (most shift in crop pixels, most zoom) and soft
+# rotation targets (Gaussian sigma in degrees); see training/augment.py. The shipped 1.2.0 uses 4, 0.1, 5.
+JITTER_SHIFT=${JITTER_SHIFT:-4}
+JITTER_ZOOM=${JITTER_ZOOM:-0.1}
+ROTATION_SIGMA=${ROTATION_SIGMA:-5}
 # Exported weights: "model" (the last epoch, as shipped) or "best_model" (lowest validation loss).
 WEIGHTS=${WEIGHTS:-model}
 # The same test scenes with one clean segment per visible part: the paper's protocol.
