@@ -17,6 +17,8 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from training.net import angular_error
+
 
 def jitter_indices(size: int, shift: np.ndarray, zoom: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(N, size) source index of each output pixel along one axis, and whether it lies inside [0, size).
@@ -59,7 +61,6 @@ def soft_rotation_targets(degrees: torch.Tensor, bins: int, sigma: float) -> tor
     """
     width = 360.0 / bins
     centres = (torch.arange(bins, dtype=torch.float32) + 0.5) * width
-    d = torch.remainder(centres[None, :] - degrees[:, None].float(), 360.0)
-    error = torch.minimum(d, 360.0 - d)
+    error = angular_error(centres[None, :], degrees[:, None].float())
     weights = torch.exp(-0.5 * (error / sigma) ** 2)
     return weights / weights.sum(dim=1, keepdim=True)

@@ -1,10 +1,10 @@
 #!/usr/bin/env bash
 # The whole recipe, from nothing to the shipped model: generate -> train -> export -> evaluate.
 #
-#   training/recipe.sh                      # defaults below: the shipped model, about 83 min on a 2-core CPU machine
+#   training/recipe.sh                      # defaults below: the shipped model, 80.3 min measured on a 2-core CPU machine
 #   TRAIN_MIN=10 SCENES=2000 training/recipe.sh   # a quick smaller run
 #
-# Budget on the 2-core machine: generating 25,000 training scenes ~25 min, training stops gracefully
+# Budget on the 2-core machine: generating 25,000 training scenes 20-25 min, training stops gracefully
 # after TRAIN_MIN minutes (the checkpoint keeps the last and the best validation epoch), export < 1 min,
 # evaluation ~3 min (with the clean-segment test split, 1 min to generate, and the symmetry orders of
 # the test meshes).
