@@ -29,7 +29,7 @@ sys.path.insert(0, str(REPO))
 
 from service.batch import HttpBackend, OfflineBackend, read_records, run_batch  # noqa: E402
 from service.client import PerceptionClient  # noqa: E402
-from service.frames import list_frames  # noqa: E402
+from service.frame_folders import list_frames  # noqa: E402
 
 SAMPLE_FRAMES = REPO.parent / "shared" / "data" / "sample-frames"
 

@@ -1,4 +1,4 @@
-"""Data-engine throughput: scenes per second of ``training.dataset.generate`` with 1 and 2 workers.
+"""Data-engine throughput: scenes per second of ``training.data_engine.generate`` with 1 and 2 workers.
 
 Generates ``--scenes`` training scenes (all 8 classes, paper settings: noise and realistic segments on)
 into temporary directories and extrapolates to the paper-sized dataset (25,000 train + 1316 val +
@@ -15,7 +15,7 @@ import resource
 import tempfile
 import time
 
-from training.dataset import Settings, default_counts, generate
+from training.data_engine import Settings, default_counts, generate
 
 PAPER_TOTAL = sum(default_counts().values())
 

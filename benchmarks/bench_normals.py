@@ -29,8 +29,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from service.camera import Intrinsics, back_project  # noqa: E402
+from service.crops import nearest_index  # noqa: E402
 from service.normals import estimate_normals, normals_at  # noqa: E402
-from service.samples import nearest_index  # noqa: E402
 
 HARNESS_DIR = Path(__file__).resolve().parent / "pcl"
 HARNESS_SRC = HARNESS_DIR / "normals_harness.cpp"

@@ -23,7 +23,7 @@ from rich.table import Table
 
 from service.fusion import angular_error
 from service.labels import CLASSES, FULL_PARTS, REDUCED_PARTS, full_to_reduced
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 
 #: Rotation error thresholds (degrees) whose share is reported.
 ROTATION_THRESHOLDS = (10, 25)

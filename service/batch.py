@@ -1,6 +1,6 @@
 """``part-batch``: run a folder of frames through the perception service (or the pipeline in-process).
 
-Frames are in the plain layout (:mod:`service.frames`). Up to ``--concurrency`` frames are in flight at once,
+Frames are in the plain layout (:mod:`service.frame_folders`). Up to ``--concurrency`` frames are in flight at once,
 each sent to the least busy of the ``--url`` services (ties go round-robin); a frame whose service stays
 unavailable after the client's retries is tried on the other services before it is recorded as failed.
 
@@ -43,7 +43,7 @@ from rich.text import Text
 
 from service.accuracy import accuracy_report, confusion_table, summary_table
 from service.client import DEFAULT_TIMEOUT_S, AsyncPerceptionClient, PerceptionError, ServiceUnavailable
-from service.frames import (
+from service.frame_folders import (
     FrameFiles,
     FrameRequest,
     decode_frame,
@@ -54,7 +54,7 @@ from service.frames import (
     parse_options,
 )
 from service.pipeline import FrameError
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 from service.visualize import write_overlay
 
 

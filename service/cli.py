@@ -15,7 +15,7 @@ from pathlib import Path
 
 import typer
 
-from service.api.logging import log_config
+from service.api.json_logging import log_config
 from service.api.metrics import MULTIPROC_DIR_ENV
 from service.api.settings import Settings, SettingsError
 

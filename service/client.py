@@ -1,7 +1,7 @@
 """Typed Python clients of the perception service: :class:`PerceptionClient` and :class:`AsyncPerceptionClient`.
 
 Both send one frame to ``POST /v1/perceive`` as multipart form data (fields ``rgb``, ``depth``, ``segments``
-and the JSON ``options``) and parse the answer into :class:`service.schemas.PerceptionResponse`.
+and the JSON ``options``) and parse the answer into :class:`service.results.PerceptionResponse`.
 
 Images may be given as encoded bytes (PNG or JPEG), as paths to such files, or as numpy arrays, which are
 encoded to lossless PNG with OpenCV (3-channel arrays are therefore read as BGR, OpenCV's channel order; depth
@@ -30,7 +30,7 @@ import httpx
 import numpy as np
 from pydantic import ValidationError
 
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 
 #: An image argument: encoded PNG/JPEG bytes, a path to such a file, or an array to encode as PNG.
 ImageInput = bytes | str | Path | np.ndarray

@@ -15,7 +15,7 @@ import numpy as np
 import onnxruntime as ort
 
 from service import labels
-from service.samples import CHANNELS, CROP_SIZE
+from service.crops import CHANNELS, CROP_SIZE
 
 FORMAT_KEY = "part_perception.format"
 FORMAT_VERSION = "1"
@@ -33,7 +33,7 @@ class ModelError(ValueError):
 class ModelMetadata:
     """What a model file says about itself.
 
-    ``channels``: input channel names (``service.samples.CHANNELS``), ``mean``/``scale``: per-channel
+    ``channels``: input channel names (``service.crops.CHANNELS``), ``mean``/``scale``: per-channel
     normalisation statistics, ``heads``: output names present, ``rotation``: ``{"mode": "binned",
     "bins": 36, "bin_width_degrees": 10.0}`` or ``{"mode": "regression"}`` (degrees).
     """

@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, depth_to_metres
+from service.crops import crop_object, normalise, part_inputs, square_box
 from service.fusion import circular_mean_degrees, fuse_rotation_bins, part_weights, vote_object_class
 from service.model import ModelError, PartModel
-from service.samples import crop_object, normalise, part_inputs, square_box
-from service.schemas import (
+from service.results import (
     LabelProbability,
     ModelInfo,
     ObjectClassResult,

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 
 from service.labels import FULL_PARTS
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _UNCLASSIFIED_BGR = (128, 128, 128)

@@ -12,8 +12,8 @@ import numpy as np
 import onnx
 from onnx import TensorProto, helper, numpy_helper
 
+from service.crops import CHANNELS, CROP_SIZE
 from service.model import INPUT_NAME, ModelMetadata
-from service.samples import CHANNELS, CROP_SIZE
 
 
 def build_tiny_model(

@@ -8,9 +8,9 @@ import torch
 
 from tests.test_train import write_synthetic_shards
 from training.augment import jitter_crops, jitter_indices, soft_rotation_targets
-from training.dataset import load_split
+from training.data_engine import load_split
 from training.net import NetConfig
-from training.parts_data import PartsDataset
+from training.part_dataset import PartsDataset
 from training.train import TrainConfig, head_losses
 
 

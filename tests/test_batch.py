@@ -15,7 +15,7 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 from service.batch import HttpBackend, OfflineBackend, app, batch_accuracy, done_frames, read_results, run_batch
-from service.frames import list_frames
+from service.frame_folders import list_frames
 from service.labels import full_to_reduced
 from tests.conftest import SAMPLE_FRAMES, SAMPLE_NAMES
 from tests.test_client import parse_multipart
@@ -248,7 +248,7 @@ def test_cli_refuses_bad_arguments_and_unready_services(tmp_path):
 
 
 def test_offline_backend_matches_the_pipeline(tiny_model_path):
-    from service.frames import load_request
+    from service.frame_folders import load_request
     from service.model import PartModel
     from service.pipeline import Perceiver
     from tests.conftest import load_sample_frame

@@ -19,7 +19,7 @@ from service.client import (
     ServiceUnavailable,
     encode_image,
 )
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 from tests.conftest import SAMPLE_FRAMES
 
 URL = "http://perception.test"

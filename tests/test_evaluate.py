@@ -20,7 +20,7 @@ from training.evaluate import (
     split_metrics,
 )
 from training.export import export_onnx
-from training.parts_data import PartsDataset
+from training.part_dataset import PartsDataset
 from training.symmetry import CONTINUOUS
 from training.train import TrainConfig, train
 

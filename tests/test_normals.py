@@ -301,8 +301,8 @@ def test_matches_pixel_by_pixel_reference():
 
 def test_normals_at_equals_the_full_frame_computation_at_the_grid():
     from service.camera import Intrinsics, back_project, depth_to_metres
+    from service.crops import nearest_index
     from service.normals import normals_at
-    from service.samples import nearest_index
     from tests.conftest import SAMPLE_NAMES, load_sample_frame
 
     for name in SAMPLE_NAMES[:3]:

@@ -3,7 +3,7 @@ import pytest
 
 from service.model import PartModel
 from service.pipeline import MIN_PIXELS, FrameError, Perceiver
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 from tests.conftest import SAMPLE_NAMES, load_sample_frame
 from tests.fixture_model import build_tiny_model
 

@@ -20,8 +20,8 @@ SHIPPED = REPO / "models" / "part-perception.onnx"
 
 @pytest.fixture(scope="module")
 def frames_dir(tmp_path_factory) -> Path:
-    from training.dataset import Settings as DataSettings
-    from training.dataset import make_scene, split_instances, write_frame
+    from training.data_engine import Settings as DataSettings
+    from training.data_engine import make_scene, split_instances, write_frame
     from training.render import prepare
     from training.segmenter import SegmenterConfig
     from training.shapes import build

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import torch
 
+from service.crops import CROP_SIZE, ObjectCrop, normalise, part_inputs
 from service.labels import CLASS_PARTS, CLASSES, FULL_PART_INDEX
-from service.samples import CROP_SIZE, ObjectCrop, normalise, part_inputs
-from training.parts_data import PartsDataset
+from training.part_dataset import PartsDataset
 from training.train import TrainConfig, lr_sweep, train
 
 SPLITS = {"train": 48, "val": 16, "test": 16}
@@ -94,7 +94,7 @@ def test_parts_dataset_targets_follow_the_scene(synthetic_data):
 
 
 def test_parts_dataset_matches_the_serving_functions(synthetic_data):
-    """Inputs are ``part_inputs`` of the stored crop, normalised exactly like ``service.samples.normalise``."""
+    """Inputs are ``part_inputs`` of the stored crop, normalised exactly like ``service.crops.normalise``."""
     channels = ("mask", "intensity", "depth", "normal_x", "normal_y", "normal_z")
     ds = PartsDataset.from_dir(synthetic_data, "val", channels)
     ds.mean, ds.scale = ds.statistics(samples=100)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from service.labels import CLASS_PARTS, FULL_PARTS
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 from service.visualize import label_colour, render_overlay, write_overlay
 
 

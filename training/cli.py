@@ -40,33 +40,33 @@ def generate(
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
     """Generate the synthetic RGB-D dataset (or, with --coseg, frames of real COSEG shapes)."""
-    from training import dataset
+    from training import data_engine
     from training.kinect import KinectNoise
     from training.segmenter import SegmenterConfig
 
     noise = KinectNoise(enabled=not no_noise)
     segmenter = SegmenterConfig.clean(mask_invalid_depth=True) if clean_segments else SegmenterConfig()
     if coseg is not None:
-        names = dataset.render_coseg_frames(coseg, out, class_name, scenes, seed, noise=noise, segmenter=segmenter)
+        names = data_engine.render_coseg_frames(coseg, out, class_name, scenes, seed, noise=noise, segmenter=segmenter)
         typer.echo(f"wrote {len(names)} COSEG frames to {out}")
         return
     if finalize_only:
-        manifest = dataset.finalize(out)
+        manifest = data_engine.finalize(out)
         typer.echo(f"manifest written: {manifest['counts']} data_hash {manifest['data_hash']}")
         return
-    counts = dataset.default_counts(scenes)
+    counts = data_engine.default_counts(scenes)
     if test_scenes is not None:
         counts["test"] = test_scenes
     if val_scenes is not None:
         counts["val"] = val_scenes
-    settings = dataset.Settings(
+    settings = data_engine.Settings(
         seed=seed,
         counts=counts,
-        classes=tuple(c.strip() for c in classes.split(",")) if classes else dataset.CLASSES,
+        classes=tuple(c.strip() for c in classes.split(",")) if classes else data_engine.CLASSES,
         noise=noise,
         segmenter=segmenter,
     )
-    manifest = dataset.generate(out, settings, workers, frames, _parse_shard(shard), progress)
+    manifest = data_engine.generate(out, settings, workers, frames, _parse_shard(shard), progress)
     if manifest is None:
         typer.echo("shards written; other shards missing, run the rest then `part-train generate --finalize`")
     else:
@@ -134,9 +134,9 @@ def train(
     sweep_epochs: int = typer.Option(1, "--sweep-epochs", help="Epochs of each sweep run."),
 ) -> None:
     """Train the part network (single process, or under torchrun for data parallel)."""
-    from training import train as training
+    from training import train as trainer
 
-    cfg = training.TrainConfig(
+    cfg = trainer.TrainConfig(
         data=str(data),
         out=str(out),
         inputs=_names(inputs),
@@ -163,9 +163,9 @@ def train(
         command=_command(),
     )
     if lr_sweep:
-        training.lr_sweep(cfg, epochs=sweep_epochs)
+        trainer.lr_sweep(cfg, epochs=sweep_epochs)
     else:
-        training.train(cfg, resume=resume)
+        trainer.train(cfg, resume=resume)
 
 
 @app.command()

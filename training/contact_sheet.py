@@ -14,9 +14,9 @@ import cv2
 import numpy as np
 from matplotlib import colormaps
 
+from service.crops import crop_box
 from service.labels import CLASSES, FULL_PARTS
-from service.samples import crop_box
-from training.dataset import make_scene, scene_seed
+from training.data_engine import make_scene, scene_seed
 from training.render import prepare
 
 TILE = 160

@@ -28,7 +28,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from service.accuracy import accuracy_report
-from service.frames import decode_frame, list_frames, load_request, load_truth
+from service.frame_folders import decode_frame, list_frames, load_request, load_truth
 from service.fusion import (
     angular_error,
     circular_mean_degrees,
@@ -39,7 +39,7 @@ from service.fusion import (
 from service.labels import CLASSES, FULL_PARTS, FULL_TO_CLASS, FULL_TO_REDUCED, REDUCED_PARTS
 from service.model import PartModel
 from service.pipeline import MIN_PIXELS, Perceiver
-from training.parts_data import PartsDataset
+from training.part_dataset import PartsDataset
 from training.symmetry import CONTINUOUS, dataset_orders, symmetric_error
 
 #: Rotation error thresholds (degrees) whose share is reported, as in the paper.

@@ -17,8 +17,8 @@ from pathlib import Path
 import onnx
 import torch
 
+from service.crops import CROP_SIZE
 from service.model import INPUT_NAME, ModelMetadata
-from service.samples import CROP_SIZE
 from training.net import NetConfig, PartNet, ProbabilityNet
 
 #: ONNX opset the exporter targets (recorded in the file's ``opset_import``).

@@ -22,8 +22,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import nn
 
+from service.crops import CROP_SIZE
 from service.labels import CLASSES, FULL_PARTS, REDUCED_PARTS
-from service.samples import CROP_SIZE
 
 HEADS: tuple[str, ...] = ("object_class", "full_part", "reduced_part", "rotation")
 ROTATION_MODES: tuple[str, ...] = ("binned", "regression")

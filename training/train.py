@@ -32,11 +32,11 @@ from torch.nn.parallel import DistributedDataParallel
 from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, SequentialSampler, Subset
 from tqdm import tqdm
 
-from service.samples import expand_channels
+from service.crops import expand_channels
 from training.augment import soft_rotation_targets
-from training.dataset import load_split
+from training.data_engine import load_split
 from training.net import NetConfig, PartNet, angular_error
-from training.parts_data import PartsDataset, data_hash
+from training.part_dataset import PartsDataset, manifest_data_hash
 
 #: Learning rates of ``--lr-sweep`` (the paper's sweep, 1e-1 ... 1e-6).
 SWEEP_LRS: tuple[float, ...] = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
@@ -349,7 +349,7 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
                     "channels": list(channels),
                     "mean": np.asarray(mean).tolist(),
                     "scale": np.asarray(scale).tolist(),
-                    "data_hash": data_hash(cfg.data),
+                    "data_hash": manifest_data_hash(cfg.data),
                     "stopped": stopped,
                 },
             )

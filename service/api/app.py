@@ -20,7 +20,7 @@ from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
 
 from service.api.errors import install_error_handlers
-from service.api.logging import get_logger, log_config
+from service.api.json_logging import get_logger, log_config
 from service.api.middleware import RequestMiddleware
 from service.api.requests import PerceiveJSONRequest
 from service.api.routers import health, v1, v2

@@ -11,7 +11,7 @@ from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.api.errors import error_response
-from service.api.logging import get_logger, request_id
+from service.api.json_logging import get_logger, request_id
 from service.api.metrics import Metrics
 
 REQUEST_ID_HEADER = "X-Request-ID"

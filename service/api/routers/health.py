@@ -6,7 +6,7 @@ from fastapi import APIRouter, Request, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
-from service.api.responses import Liveness, Readiness
+from service.api.descriptions import Liveness, Readiness
 from service.api.state import get_state
 
 router = APIRouter(tags=["health"])

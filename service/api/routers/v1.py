@@ -13,13 +13,13 @@ import time
 import numpy as np
 from fastapi import APIRouter, Request
 
+from service.api.descriptions import ModelDescription, describe_model
 from service.api.errors import ERROR_RESPONSES, ApiError, error_example
 from service.api.requests import PerceiveInput, parse_json, parse_multipart
-from service.api.responses import ModelDescription, describe_model
 from service.api.state import ServiceState, get_state
 from service.imaging import decode_depth, decode_intensity, decode_segments
 from service.pipeline import Frame
-from service.schemas import PerceptionResponse
+from service.results import PerceptionResponse
 
 router = APIRouter(prefix="/v1", tags=["v1"])
 

@@ -15,11 +15,11 @@ from fastapi import APIRouter, Request
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.api.descriptions import TensorMetadata, model_tensors
 from service.api.errors import ApiError, ErrorResponse, error_example
-from service.api.responses import TensorMetadata, model_tensors
 from service.api.state import get_state
+from service.crops import CROP_SIZE
 from service.model import INPUT_NAME, PartModel
-from service.samples import CROP_SIZE
 
 router = APIRouter(prefix="/v2", tags=["v2 (KServe Open Inference Protocol)"])
 

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from service.camera import Intrinsics
-from service.samples import (
+from service.crops import (
     CHANNELS,
     CROP_SIZE,
     channel_statistics,

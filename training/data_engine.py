@@ -3,7 +3,7 @@
 Pipeline of one scene (seeded by its own scene seed): render (``training.render``) -> Kinect noise
 (``training.kinect``) -> segment mask (``training.segmenter``) -> z in metres, back-projection and
 normals at the pixels the crop samples (``service.camera``, ``service.normals``) -> the object's crop
-(``service.samples.crop_object``), the same inputs the service computes at run time.
+(``service.crops.crop_object``), the same inputs the service computes at run time.
 
 Layout of a dataset directory ``DIR``:
 
@@ -43,8 +43,8 @@ import cv2
 import numpy as np
 
 from service.camera import depth_to_metres
+from service.crops import CROP_SIZE, ObjectCrop, crop_object
 from service.labels import CLASS_INDEX, CLASSES, FULL_PARTS
-from service.samples import CROP_SIZE, ObjectCrop, crop_object
 from training.kinect import KinectNoise, apply_noise
 from training.render import RenderedFrame, RenderTarget, SceneConfig, prepare, render, sample_scene
 from training.segmenter import SegmenterConfig, segment
@@ -418,7 +418,7 @@ def _progress(total: int, enabled: bool):
     return tqdm(total=total, unit="scene", disable=not enabled, smoothing=0.05, dynamic_ncols=True)
 
 
-def data_hash(out: Path, settings: Settings) -> str:
+def hash_shards(out: Path, settings: Settings) -> str:
     """sha256 over the bytes of every shard file, in split then shard order."""
     digest = hashlib.sha256()
     for split, k in all_shards(settings):
@@ -443,7 +443,7 @@ def finalize(out: str | Path) -> dict:
         "instances": {s: [spec.instance_id for spec in instances[s]] for s in SPLITS},
         "settings": settings.to_json(),
         "shards": {s: [shard_path(out, s, k).name for k in range(n_shards(settings, s))] for s in SPLITS},
-        "data_hash": data_hash(out, settings),
+        "data_hash": hash_shards(out, settings),
     }
     tmp = out / f".manifest.{os.getpid()}.tmp"
     tmp.write_text(json.dumps(manifest, indent=1))

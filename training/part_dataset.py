@@ -1,6 +1,6 @@
 """A torch Dataset of part samples over the dataset shards (``DIR/shards/{split}-{k:05d}.npz``).
 
-Every sample is built through :func:`service.samples.part_inputs` from an :class:`ObjectCrop` made of
+Every sample is built through :func:`service.crops.part_inputs` from an :class:`ObjectCrop` made of
 the stored arrays, so training sees exactly what serving computes. One sample = one part: its input
 (C, 96, 96) and its targets (full part, reduced part, object class, rotation in degrees and as a bin).
 """
@@ -15,17 +15,17 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
+from service.crops import CROP_SIZE, ObjectCrop, channel_statistics, part_inputs
 from service.labels import FULL_TO_REDUCED
-from service.samples import CROP_SIZE, ObjectCrop, channel_statistics, part_inputs
 from training.augment import jitter_crops
-from training.dataset import load_split
+from training.data_engine import load_split
 
 _FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED, dtype=np.int64)
 #: Target names of a sample, as :meth:`PartsDataset.__getitem__` returns them.
 TARGETS = ("full_part", "reduced_part", "object_class", "rotation", "rotation_bin")
 
 
-def data_hash(data_dir: str | Path) -> str:
+def manifest_data_hash(data_dir: str | Path) -> str:
     """The dataset's ``data_hash`` from ``DIR/manifest.json`` ("" if there is no manifest)."""
     manifest = Path(data_dir) / "manifest.json"
     return str(json.loads(manifest.read_text()).get("data_hash", "")) if manifest.is_file() else ""
@@ -34,7 +34,7 @@ def data_hash(data_dir: str | Path) -> str:
 class PartsDataset(Dataset):
     """Part samples of one split.
 
-    ``arrays``: the dict :func:`training.dataset.load_split` returns. ``channels``: input channel names.
+    ``arrays``: the dict :func:`training.data_engine.load_split` returns. ``channels``: input channel names.
     ``mean``/``scale``: normalisation statistics (None = return raw inputs).
     ``rotation_bins``: bins of the ``rotation_bin`` target (bin ``k`` covers ``[k w, (k + 1) w)`` degrees).
     ``jitter``: (most shift in crop pixels, most zoom) of :func:`training.augment.jitter_crops`, applied to
@@ -112,7 +112,7 @@ class PartsDataset(Dataset):
         """Network inputs: raw inputs, crop-jittered if the dataset has ``jitter``, normalised with the
         dataset's statistics (raw if it has none).
 
-        Normalises in place, the same float32 ``(raw - mean) / scale`` as :func:`service.samples.normalise`
+        Normalises in place, the same float32 ``(raw - mean) / scale`` as :func:`service.crops.normalise`
         (bit for bit, tested) without its temporaries: it was half the cost of a training batch's fetch.
         """
         raw = self.raw(indices)

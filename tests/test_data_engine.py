@@ -10,69 +10,69 @@ import numpy as np
 import pytest
 
 from service.labels import CLASS_INDEX, CLASS_PARTS, CLASSES, FULL_PART_INDEX, FULL_PARTS, FULL_TO_CLASS
-from training import dataset
+from training import data_engine
 from training.render import prepare, render, sample_scene
 from training.segmenter import SegmenterConfig
 from training.shapes import build, catalogue
 
-SMALL = dataset.Settings(
+SMALL = data_engine.Settings(
     seed=3, counts={"train": 6, "val": 2, "test": 2}, classes=("chair", "goblet"), shard_size=3, scenes_per_instance=2
 )
 
 
 def test_default_counts_are_the_papers():
-    assert dataset.default_counts() == {"train": 25_000, "val": 1316, "test": 1000}
-    assert dataset.default_counts(500) == {"train": 500, "val": 26, "test": 20}
-    assert dataset.default_counts(0) == {"train": 0, "val": 0, "test": 0}  # the caller sets the test count
+    assert data_engine.default_counts() == {"train": 25_000, "val": 1316, "test": 1000}
+    assert data_engine.default_counts(500) == {"train": 500, "val": 26, "test": 20}
+    assert data_engine.default_counts(0) == {"train": 0, "val": 0, "test": 0}  # the caller sets the test count
 
 
 def test_instance_split_is_disjoint_and_per_class():
-    split = dataset.split_instances(dataset.Settings(seed=1))
+    split = data_engine.split_instances(data_engine.Settings(seed=1))
     ids = {s: {spec.instance_id for spec in specs} for s, specs in split.items()}
     assert not (ids["train"] & ids["val"]) and not (ids["train"] & ids["test"]) and not (ids["val"] & ids["test"])
     for c in CLASSES:
         per = {s: sum(spec.class_name == c for spec in specs) for s, specs in split.items()}
         assert per == {"train": 91, "val": 5, "test": 24}
-    assert split != dataset.split_instances(dataset.Settings(seed=2))
+    assert split != data_engine.split_instances(data_engine.Settings(seed=2))
 
 
 def test_scene_instances_are_balanced_over_classes_and_instances():
-    settings = dataset.Settings(seed=0, counts={"train": 800, "val": 8, "test": 8})
-    specs = dataset.scene_instances(settings, "train", dataset.split_instances(settings)["train"])
+    settings = data_engine.Settings(seed=0, counts={"train": 800, "val": 8, "test": 8})
+    specs = data_engine.scene_instances(settings, "train", data_engine.split_instances(settings)["train"])
     classes = [s.class_name for s in specs]
     assert all(classes.count(c) == 100 for c in CLASSES)
     chairs = [s.instance_id for s in specs if s.class_name == "chair"]
     assert max(chairs.count(i) for i in set(chairs)) <= 2 * settings.scenes_per_instance
-    assert dataset.scene_seed(0, "train", 5) != dataset.scene_seed(0, "val", 5)
+    assert data_engine.scene_seed(0, "train", 5) != data_engine.scene_seed(0, "val", 5)
 
 
 @pytest.fixture(scope="module")
 def small_dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("ds") / "one"
-    manifest = dataset.generate(out, SMALL, workers=1, frames=True, progress=False)
+    manifest = data_engine.generate(out, SMALL, workers=1, frames=True, progress=False)
     assert manifest is not None
     return out
 
 
 def test_same_seed_gives_identical_bytes_whatever_the_sharding(small_dataset, tmp_path):
     other = tmp_path / "sharded"
-    assert dataset.generate(other, SMALL, workers=1, shard=(1, 2), progress=False) is None
-    manifest = dataset.generate(other, SMALL, workers=1, shard=(0, 2), progress=False)
+    assert data_engine.generate(other, SMALL, workers=1, shard=(1, 2), progress=False) is None
+    manifest = data_engine.generate(other, SMALL, workers=1, shard=(0, 2), progress=False)
     first = json.loads((small_dataset / "manifest.json").read_text())
     assert manifest["data_hash"] == first["data_hash"]
     for path in sorted((small_dataset / "shards").glob("*.npz")):
         assert path.read_bytes() == (other / "shards" / path.name).read_bytes()
     # Resuming skips complete shards; other settings are refused.
-    assert dataset.generate(other, SMALL, workers=1, progress=False)["data_hash"] == first["data_hash"]
+    assert data_engine.generate(other, SMALL, workers=1, progress=False)["data_hash"] == first["data_hash"]
     with pytest.raises(ValueError, match="other settings"):
-        dataset.generate(other, dataset.Settings(seed=4, counts=SMALL.counts), progress=False)
+        data_engine.generate(other, data_engine.Settings(seed=4, counts=SMALL.counts), progress=False)
 
 
 def test_manifest_and_split_arrays(small_dataset):
     manifest = json.loads((small_dataset / "manifest.json").read_text())
     assert manifest["counts"] == SMALL.counts and manifest["seed"] == 3
     assert not set(manifest["instances"]["train"]) & set(manifest["instances"]["test"])
-    train = dataset.load_split(small_dataset, "train")
+    train = data_engine.load_split(small_dataset, "train")
     s, p = len(train["scene_class"]), len(train["part_label"])
     assert s == 6 and train["dense"].shape == (6, 5, 96, 96) and train["dense"].dtype == np.float16
     assert train["object_mask"].shape == (6, 96, 96) and train["part_masks"].shape == (p, 96, 96)
@@ -89,7 +89,7 @@ def test_manifest_and_split_arrays(small_dataset):
 
 def test_frames_match_the_shards(small_dataset):
     frames = small_dataset / "frames"
-    train = dataset.load_split(small_dataset, "train")
+    train = data_engine.load_split(small_dataset, "train")
     for index in (0, 4):
         name = f"train-{index:06d}"
         segments = cv2.imread(str(frames / f"{name}.segments.png"), cv2.IMREAD_UNCHANGED)
@@ -128,7 +128,7 @@ def test_every_class_renders_and_shows_all_its_parts(class_name):
 def test_make_scene_with_clean_segments_keeps_parts():
     spec = catalogue("chair", 2)[0]
     target = prepare(build(spec), spec.instance_id)
-    sample = dataset.make_scene(target, 11, segmenter=SegmenterConfig.clean(mask_invalid_depth=True))
+    sample = data_engine.make_scene(target, 11, segmenter=SegmenterConfig.clean(mask_invalid_depth=True))
     assert sorted(sample.labels.values()) == sorted(set(sample.labels.values()))
     assert sample.crop.part_masks.shape[0] == len(sample.labels)
     assert sample.noisy_depth[sample.segments > 0].min() > 0  # segments only where depth was read
@@ -136,7 +136,7 @@ def test_make_scene_with_clean_segments_keeps_parts():
 
 def test_coseg_frames(tmp_path):
     coseg = Path(__file__).resolve().parents[2] / "shared" / "data" / "coseg-sample"
-    names = dataset.render_coseg_frames(coseg, tmp_path, "chair", scenes=2, seed=0)
+    names = data_engine.render_coseg_frames(coseg, tmp_path, "chair", scenes=2, seed=0)
     assert len(names) == 2
     truth = json.loads(Path(f"{names[0]}.truth.json").read_text())
     assert truth["class"] == "chair" and truth["instance"].startswith("coseg/")

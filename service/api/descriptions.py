@@ -6,8 +6,8 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
+from service.crops import CROP_SIZE
 from service.model import INPUT_NAME, PartModel
-from service.samples import CROP_SIZE
 
 
 class Liveness(BaseModel):
