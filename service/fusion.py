@@ -51,6 +51,19 @@ def fuse_rotation_bins(bin_probs: np.ndarray, weights: np.ndarray) -> tuple[floa
     return degrees, best, float(fused[best])
 
 
+def fuse_rotation(values: np.ndarray, weights: np.ndarray, mode: str) -> tuple[float, int | None, float | None]:
+    """An object's rotation from its parts' rotation outputs: the one decoding of the model's rotation head.
+
+    ``values``: (P, B) bin probabilities (``mode`` "binned", :func:`fuse_rotation_bins`) or (P, 1) degrees
+    (``mode`` "regression", :func:`circular_mean_degrees`); ``weights``: (P,) vote weights (one part alone:
+    ``np.ones(1)``). Returns (degrees in [0, 360), winning bin, its fused probability); bin and probability
+    are None for regression.
+    """
+    if mode == "regression":
+        return circular_mean_degrees(values[:, 0], weights), None, None
+    return fuse_rotation_bins(values, weights)
+
+
 def angular_error(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The paper's rotation error e(a, b) = min(|a - b|, 360 - |a - b|), degrees in [0, 180]."""
     d = np.abs(np.asarray(a, dtype=np.float64) - np.asarray(b, dtype=np.float64)) % 360.0

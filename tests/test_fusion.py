@@ -1,6 +1,13 @@
 import numpy as np
 
-from service.fusion import angular_error, circular_mean_degrees, fuse_rotation_bins, part_weights, vote_object_class
+from service.fusion import (
+    angular_error,
+    circular_mean_degrees,
+    fuse_rotation,
+    fuse_rotation_bins,
+    part_weights,
+    vote_object_class,
+)
 from service.labels import CLASS_INDEX, FULL_PART_INDEX
 
 
@@ -60,3 +67,14 @@ def test_angular_error_is_symmetric_and_wraps():
     assert np.isclose(circular_mean_degrees(np.array([350.0, 10.0]), np.ones(2)), 0) or np.isclose(
         circular_mean_degrees(np.array([350.0, 10.0]), np.ones(2)), 360
     )
+
+
+def test_fuse_rotation_decodes_both_modes():
+    bins = np.zeros((2, 36))
+    bins[:, 4] = 1.0
+    degrees, best, prob = fuse_rotation(bins, np.ones(2), "binned")
+    assert (degrees, best, prob) == fuse_rotation_bins(bins, np.ones(2)) and best == 4
+    degrees, best, prob = fuse_rotation(np.array([[350.0], [20.0]]), np.array([1.0, 2.0]), "regression")
+    assert best is None and prob is None
+    assert np.isclose(degrees, circular_mean_degrees(np.array([350.0, 20.0]), np.array([1.0, 2.0])))
+    assert 0 < degrees < 20

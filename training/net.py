@@ -16,7 +16,6 @@ trained net for export so that outputs are probabilities (and regression degrees
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
 import torch
@@ -24,9 +23,8 @@ from torch import nn
 
 from service.crops import CROP_SIZE
 from service.labels import CLASSES, FULL_PARTS, REDUCED_PARTS
+from service.model import HEADS, ROTATION_MODES
 
-HEADS: tuple[str, ...] = ("object_class", "full_part", "reduced_part", "rotation")
-ROTATION_MODES: tuple[str, ...] = ("binned", "regression")
 _CLASS_COUNTS = {"object_class": len(CLASSES), "full_part": len(FULL_PARTS), "reduced_part": len(REDUCED_PARTS)}
 
 
@@ -168,12 +166,3 @@ def angular_error(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
 def rotation_bin(degrees: torch.Tensor, bins: int) -> torch.Tensor:
     """Bin index of rotation ``degrees``: bin ``k`` covers ``[k w, (k + 1) w)``, ``w = 360 / bins``."""
     return (torch.floor(torch.remainder(degrees, 360.0) / (360.0 / bins)).long()) % bins
-
-
-def count_parameters(net: nn.Module) -> int:
-    return sum(p.numel() for p in net.parameters())
-
-
-def build_net(in_channels: int, heads: Sequence[str], **kwargs) -> PartNet:
-    """Shorthand for ``PartNet(NetConfig(in_channels, tuple(heads), **kwargs))``."""
-    return PartNet(NetConfig(in_channels=in_channels, heads=tuple(heads), **kwargs))

@@ -21,8 +21,6 @@ from training.augment import jitter_crops
 from training.data_engine import load_split
 
 _FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED, dtype=np.int64)
-#: Target names of a sample, as :meth:`PartsDataset.__getitem__` returns them.
-TARGETS = ("full_part", "reduced_part", "object_class", "rotation", "rotation_bin")
 
 
 def manifest_data_hash(data_dir: str | Path) -> str:

@@ -13,6 +13,8 @@ Styles (sizes are scaled-down real animals so that they fit a table-top / room c
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 import trimesh
 
@@ -46,18 +48,41 @@ def _leg(rng, hip: np.ndarray, length: float, radius: float, hoof: bool, stride:
     return pieces
 
 
+class _Head(NamedTuple):
+    """Where the head sits: skull centre (metres), its turn (3x3), the yaw (radians) and the skull radius."""
+
+    centre: np.ndarray
+    turn: np.ndarray
+    yaw: float
+    skull_r: float
+
+
 def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Trimesh]]:
-    """Parts of one animal of ``style`` with parameters drawn from ``rng`` (metres, z up, facing +x)."""
+    """Parts of one animal of ``style`` with parameters drawn from ``rng`` (metres, z up, facing +x).
+
+    The sections draw from ``rng`` in a fixed order (torso, legs, neck, head, ears, tail): the same seed
+    gives the same vertices.
+    """
     if style not in _PROPORTIONS:
         raise ValueError(f"unknown four_legged style {style!r}; expected one of {STYLES}")
     length_r, radius_r, leg_r, neck_r, head_r = _PROPORTIONS[style]
     body_len = rng.uniform(*length_r)
     radius = body_len * rng.uniform(*radius_r)
     leg_len = body_len * rng.uniform(*leg_r)
-    hoof = style in ("horse", "cow")
-    parts: list[tuple[str, trimesh.Trimesh]] = []
-
     body_z = leg_len + radius * 0.6
+    parts = [("body", m) for m in _torso(rng, body_len, radius, body_z)]
+    parts += [("leg", m) for m in _legs(rng, style, body_len, radius, body_z)]
+    neck_top, neck = _neck(rng, style, body_len * rng.uniform(*neck_r), body_len, radius, body_z)
+    parts.append(("body", neck))
+    head, head_meshes = _head(rng, style, body_len * rng.uniform(*head_r), neck_top)
+    parts += [("head", m) for m in head_meshes]
+    parts += [("ears", m) for m in _ears(rng, style, head)]
+    parts += [("tail", m) for m in _tail(rng, style, body_len, radius, body_z)]
+    return parts
+
+
+def _torso(rng, body_len: float, radius: float, body_z: float) -> list[trimesh.Trimesh]:
+    """The torso: a body ellipsoid and a chest ellipsoid in front of it."""
     chest = rng.uniform(0.95, 1.15)  # chest vs hip radius
     torso = [ellipsoid([body_len / 2, radius * rng.uniform(0.85, 1.0), radius], (0, 0, body_z))]
     torso.append(
@@ -65,27 +90,38 @@ def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Tr
             [body_len * 0.25, radius * chest * 0.95, radius * chest], (body_len * 0.22, 0, body_z + radius * 0.05)
         )
     )
-    parts += [("body", m) for m in torso]
+    return torso
 
+
+def _legs(rng, style: str, body_len: float, radius: float, body_z: float) -> list[trimesh.Trimesh]:
+    """Four legs in a walking pose (front and hind legs swing in opposite phases)."""
+    hoof = style in ("horse", "cow")
     leg_radius = radius * (0.22 if hoof or style == "dachshund" else 0.2) * rng.uniform(0.85, 1.15)
     if style == "cow":
         leg_radius *= 1.3
     gait = rng.uniform(0.0, 0.25)  # walking pose: legs swing in opposite phases
+    legs = []
     for sx, phase in ((1, 1.0), (-1, -1.0)):
         for sy in (1, -1):
             hip = np.array([sx * body_len * 0.33, sy * radius * 0.55, body_z - radius * 0.3])
             stride = gait * phase * sy * rng.uniform(0.6, 1.0)
-            parts += [("leg", m) for m in _leg(rng, hip, body_z - radius * 0.3, leg_radius, hoof, stride)]
+            legs += _leg(rng, hip, body_z - radius * 0.3, leg_radius, hoof, stride)
+    return legs
 
-    # Neck (body) up and forward from the chest, head at its end.
-    neck_len = body_len * rng.uniform(*neck_r)
+
+def _neck(
+    rng, style: str, neck_len: float, body_len: float, radius: float, body_z: float
+) -> tuple[np.ndarray, trimesh.Trimesh]:
+    """The neck (part of the body) up and forward from the chest: (its top, where the head sits; its mesh)."""
     neck_angle = np.radians({"horse": rng.uniform(45, 65), "cow": rng.uniform(0, 20)}.get(style, rng.uniform(25, 55)))
     neck_base = np.array([body_len * 0.38, 0, body_z + radius * 0.3])
     neck_top = neck_base + neck_len * np.array([np.cos(neck_angle), 0, np.sin(neck_angle)])
     neck_radius = radius * (0.45 if style != "cow" else 0.6)
-    parts.append(("body", capsule(neck_base, neck_top, neck_radius)))
+    return neck_top, capsule(neck_base, neck_top, neck_radius)
 
-    head_len = body_len * rng.uniform(*head_r)
+
+def _head(rng, style: str, head_len: float, neck_top: np.ndarray) -> tuple[_Head, list[trimesh.Trimesh]]:
+    """The head at the neck's end: skull, muzzle and (cows) horns."""
     pitch = np.radians({"horse": rng.uniform(45, 70), "cow": rng.uniform(20, 45)}.get(style, rng.uniform(-10, 25)))
     yaw = np.radians(rng.uniform(-25, 25))
     turn = rot_z(yaw) @ rot_y(pitch)
@@ -101,32 +137,31 @@ def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Tr
             base = head_centre + turn @ [-skull_r * 0.3, sy * skull_r * 0.6, skull_r * 0.7]
             tip = base + rot_z(yaw) @ [0.0, sy * skull_r * 0.9, skull_r * 0.6]
             head.append(cone(base, tip, skull_r * 0.16, 0.0, 8))
-    parts += [("head", m) for m in head]
+    return _Head(head_centre, turn, yaw, skull_r), head
 
-    # Ears.
+
+def _ears(rng, style: str, head: _Head) -> list[trimesh.Trimesh]:
+    """Two ears: sideways (cow), hanging beside the head (floppy) or upright pointed."""
+    skull_r, turn, yaw = head.skull_r, head.turn, head.yaw
     floppy = style == "dachshund" or (style == "dog" and rng.random() < 0.5)
     ear_size = skull_r * {"cat": 0.7, "horse": 0.55, "cow": 0.6, "dachshund": 1.3}.get(style, rng.uniform(0.6, 1.0))
+    ears = []
     for sy in (1, -1):
-        root = head_centre + turn @ [-skull_r * 0.35, sy * skull_r * 0.55, skull_r * 0.75]
+        root = head.centre + turn @ [-skull_r * 0.35, sy * skull_r * 0.55, skull_r * 0.75]
         if style == "cow":  # sideways
-            parts.append(
-                (
-                    "ears",
-                    ellipsoid(
-                        [ear_size * 0.3, ear_size, ear_size * 0.15],
-                        root + rot_z(yaw) @ [0, sy * ear_size * 0.8, -skull_r * 0.4],
-                        rot_z(yaw),
-                    ),
-                )
-            )
+            centre = root + rot_z(yaw) @ [0, sy * ear_size * 0.8, -skull_r * 0.4]
+            ears.append(ellipsoid([ear_size * 0.3, ear_size, ear_size * 0.15], centre, rot_z(yaw)))
         elif floppy:  # hanging down beside the head
             hang = root + rot_z(yaw) @ [0, sy * skull_r * 0.3, -ear_size * 0.6]
-            parts.append(("ears", ellipsoid([ear_size * 0.4, ear_size * 0.12, ear_size * 0.7], hang, rot_z(yaw))))
+            ears.append(ellipsoid([ear_size * 0.4, ear_size * 0.12, ear_size * 0.7], hang, rot_z(yaw)))
         else:  # upright pointed
             tip = root + rot_z(yaw) @ [-ear_size * 0.1, sy * ear_size * 0.25, ear_size]
-            parts.append(("ears", cone(root, tip, ear_size * 0.4, 0.0, 8)))
+            ears.append(cone(root, tip, ear_size * 0.4, 0.0, 8))
+    return ears
 
-    # Tail from the rump.
+
+def _tail(rng, style: str, body_len: float, radius: float, body_z: float) -> list[trimesh.Trimesh]:
+    """The tail from the rump: hanging (horse, cow, with a tuft) or raised and curled."""
     rump = np.array([-body_len * 0.48, 0, body_z + radius * 0.3])
     tail_range = {"cat": (0.7, 0.95), "horse": (0.45, 0.6), "cow": (0.5, 0.65), "dachshund": (0.35, 0.5)}
     tail_len = body_len * rng.uniform(*tail_range.get(style, (0.3, 0.6)))
@@ -146,9 +181,7 @@ def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Tr
     pts = pts @ rot_z(np.radians(rng.uniform(-20, 20))).T + rump
     pts[:, 2] = np.maximum(pts[:, 2], radius * 0.2)
     tail_r = radius * {"horse": 0.16, "cat": 0.09}.get(style, 0.08)
-    parts.append(("tail", tube(pts, tail_r)))
+    tail = [tube(pts, tail_r)]
     if style in ("horse", "cow"):
-        parts.append(
-            ("tail", ellipsoid([tail_r * 1.5, tail_r * 1.5, tail_len * 0.18], pts[-2] + [0, 0, tail_len * 0.05]))
-        )
-    return parts
+        tail.append(ellipsoid([tail_r * 1.5, tail_r * 1.5, tail_len * 0.18], pts[-2] + [0, 0, tail_len * 0.05]))
+    return tail

@@ -38,9 +38,21 @@ def _horn(start: np.ndarray, length: float, width: float, angle: float, z0: floa
 
 
 def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Trimesh]]:
-    """Parts of one guitar of ``style`` with parameters drawn from ``rng`` (metres, lying, head on +x)."""
+    """Parts of one guitar of ``style`` with parameters drawn from ``rng`` (metres, lying, head on +x).
+
+    The sections draw from ``rng`` in a fixed order (body, neck, head): the same seed gives the same vertices.
+    """
     if style not in STYLES:
         raise ValueError(f"unknown guitar style {style!r}; expected one of {STYLES}")
+    body, body_len, depth = _body(rng, style)
+    neck, nut_w, neck_end = _neck(rng, style, body_len, depth)
+    parts = [("body", m) for m in body] + [("neck", neck)]
+    return parts + [("head", m) for m in _head(rng, style, nut_w, neck_end)]
+
+
+def _body(rng, style: str) -> tuple[list[trimesh.Trimesh], float, float]:
+    """The body (horns and pickups on electrics, a sound-hole plate on acoustics) and its bridge:
+    (meshes, body length, body depth), the bottom end at x = 0, the top at z = depth."""
     acoustic = style in ("acoustic", "classical")
     if acoustic:
         body_len = rng.uniform(0.44, 0.52)
@@ -54,22 +66,27 @@ def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Tr
         waist = lower * rng.uniform(0.7, 0.85)
         upper = lower * rng.uniform(0.7, 0.85)
         depth = rng.uniform(0.038, 0.05)
-    parts = [("body", extrude(_body_outline(body_len, lower, waist, upper), 0.0, depth))]
+    body = [extrude(_body_outline(body_len, lower, waist, upper), 0.0, depth)]
     if not acoustic:
         horns = [1, -1] if style != "electric_single" else [1]
         for side in horns:
             angle = np.radians(rng.uniform(10, 35)) * side
             length = rng.uniform(0.12, 0.2) * (1.25 if side > 0 and style == "bass" else 1.0)
             start = np.array([body_len * 0.7, side * upper * 0.5])
-            parts.append(("body", _horn(start, length, upper * rng.uniform(0.55, 0.8), angle, 0.0, depth)))
+            body.append(_horn(start, length, upper * rng.uniform(0.55, 0.8), angle, 0.0, depth))
         for k in range(int(rng.integers(1, 4))):  # pickups
             x = body_len * (0.3 + 0.13 * k)
-            parts.append(("body", box([0.02, 0.075, 0.008], (x, 0.0, depth + 0.004))))
+            body.append(box([0.02, 0.075, 0.008], (x, 0.0, depth + 0.004)))
     else:
-        parts.append(("body", box([0.025, 0.16, 0.008], (body_len * 0.22, 0.0, depth + 0.004))))
+        body.append(box([0.025, 0.16, 0.008], (body_len * 0.22, 0.0, depth + 0.004)))
     # Bridge.
-    parts.append(("body", box([0.018, 0.09 if acoustic else 0.07, 0.012], (body_len * 0.2, 0.0, depth + 0.006))))
+    body.append(box([0.018, 0.09 if acoustic else 0.07, 0.012], (body_len * 0.2, 0.0, depth + 0.006)))
+    return body, body_len, depth
 
+
+def _neck(rng, style: str, body_len: float, depth: float) -> tuple[trimesh.Trimesh, float, np.ndarray]:
+    """The neck from the body to the nut: (mesh, nut width, the nut's top centre where the head pivots)."""
+    acoustic = style in ("acoustic", "classical")
     neck_len = {"acoustic": rng.uniform(0.36, 0.42), "classical": rng.uniform(0.3, 0.34)}.get(
         style, rng.uniform(0.6, 0.68) if style == "bass" else rng.uniform(0.38, 0.44)
     )
@@ -80,8 +97,11 @@ def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Tr
     x1 = body_len + neck_len
     top = depth + (0.004 if acoustic else rng.uniform(0.008, 0.016))
     neck_outline = np.array([[x0, -heel_w / 2], [x1, -nut_w / 2], [x1, nut_w / 2], [x0, heel_w / 2]])
-    parts.append(("neck", extrude(neck_outline, top - neck_t, top)))
+    return extrude(neck_outline, top - neck_t, top), nut_w, np.array([x1, 0.0, top])
 
+
+def _head(rng, style: str, nut_w: float, pivot: np.ndarray) -> list[trimesh.Trimesh]:
+    """The headstock with its tuners, tilted back about ``pivot`` (the nut) on acoustics and single cutaways."""
     head_len = rng.uniform(0.15, 0.21) * (1.15 if style == "bass" else 1.0)
     head_w = rng.uniform(0.065, 0.09)
     head_t = rng.uniform(0.013, 0.018)
@@ -102,16 +122,9 @@ def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Tr
     else:  # 3 + 3 tuners with keys out of the sides
         for x in np.linspace(head_len * 0.25, head_len * 0.85, tuners // 2):
             for side in (-1, 1):
+                y = side * head_w * 0.45
                 head_parts.append(
-                    cylinder(
-                        (x, side * head_w * 0.45, -head_t / 2),
-                        (x, side * (head_w * 0.45 + 0.02), -head_t / 2),
-                        0.003,
-                        6,
-                    )
+                    cylinder((x, y, -head_t / 2), (x, side * (head_w * 0.45 + 0.02), -head_t / 2), 0.003, 6)
                 )
                 head_parts.append(ellipsoid([0.008, 0.004, 0.01], (x, side * (head_w * 0.45 + 0.028), -head_t / 2)))
-    pivot = np.array([x1, 0.0, top])
-    for mesh in head_parts:
-        parts.append(("head", rotated(mesh.apply_translation(pivot), rot_y(tilt), pivot)))
-    return parts
+    return [rotated(mesh.apply_translation(pivot), rot_y(tilt), pivot) for mesh in head_parts]
