@@ -143,7 +143,10 @@ def crop_object(
     interp_dense = cv2.INTER_AREA if side > CROP_SIZE else cv2.INTER_LINEAR
     dense = np.zeros((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
     dense[0] = _resize(_window(intensity, box).astype(np.float32) / 255.0, interp_dense)
-    np.subtract(z_win[sample], np.float32(z_ref), out=dense[1], where=valid[sample])
+    if np.isfinite(z_ref):
+        np.subtract(z_win[sample], np.float32(z_ref), out=dense[1], where=valid[sample])
+    else:  # depths beyond float32 (see depth_to_metres): no reference to subtract, the inputs stay non-finite
+        dense[1][valid[sample]] = np.nan
     rows, cols = np.flatnonzero(obj_sampled.any(axis=1)), np.flatnonzero(obj_sampled.any(axis=0))
     if normals and rows.size:  # normals only inside the object's sampled extent: 0 elsewhere anyway
         r, c = slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)

@@ -223,10 +223,10 @@ def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
             "inputs.0.data",
             f"has {len(tensor.data)} values, shape {tensor.shape} needs {math.prod(tensor.shape)}",
         )
-    array = np.asarray(tensor.data, dtype=np.float32).reshape(tensor.shape)
-    if not np.isfinite(array).all():
+    values = np.asarray(tensor.data, dtype=np.float64)  # checked before the cast, which would overflow to inf
+    if values.size and not np.abs(values).max() <= np.finfo(np.float32).max:
         raise ApiError(400, "inputs.0.data", "values must be finite FP32 numbers")
-    return array
+    return values.astype(np.float32).reshape(tensor.shape)
 
 
 @router.post(
