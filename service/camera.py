@@ -53,7 +53,8 @@ def back_project(z: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
     """
     h, w = z.shape
     fx, fy, cx, cy = (np.float32(c) for c in (intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy))
-    if not _representable(z, fx, fy, max(abs(float(cx)), abs(w - 1 - float(cx)), abs(float(cy)), abs(h - 1 - float(cy)))):
+    span_px = max(abs(float(cx)), abs(w - 1 - float(cx)), abs(float(cy)), abs(h - 1 - float(cy)))
+    if not _representable(z, fx, fy, span_px):
         return np.where(np.isnan(z)[..., None], np.float32(np.nan), np.float32(np.inf)).repeat(3, axis=2)
     u = (np.arange(w, dtype=np.float32) - cx) / fx
     v = (np.arange(h, dtype=np.float32) - cy) / fy
