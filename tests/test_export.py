@@ -10,7 +10,7 @@ from service.model import PartModel
 from tests.test_train import TINY, write_synthetic_shards
 from training.export import OPSET, export_onnx, load_checkpoint, model_opset
 from training.net import ProbabilityNet
-from training.train import TrainConfig, train
+from training.train import TrainConfig, read_checkpoint, train
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +50,7 @@ def test_onnxruntime_matches_pytorch(trained):
 
 def test_metadata_round_trips(trained):
     ckpt, model_path, mode = trained
-    state = torch.load(ckpt, weights_only=False)
+    state = read_checkpoint(ckpt)
     meta = PartModel(model_path).metadata
     assert (meta.name, meta.version) == ("part-test", "1.2.3")
     assert meta.command == f"{state['config']['command']} && part-train export x"

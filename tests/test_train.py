@@ -13,7 +13,7 @@ import torch
 from service.crops import CROP_SIZE, ObjectCrop, normalise, part_inputs
 from service.labels import CLASS_PARTS, CLASSES, FULL_PART_INDEX
 from training.part_dataset import PartsDataset
-from training.train import TrainConfig, lr_sweep, train
+from training.train import TrainConfig, lr_sweep, read_checkpoint, train
 
 SPLITS = {"train": 48, "val": 16, "test": 16}
 #: A small, fast network for tests.
@@ -78,7 +78,7 @@ def synthetic_data(tmp_path_factory) -> Path:
 
 
 def _weights(ckpt: Path, key: str = "best_model") -> dict[str, torch.Tensor]:
-    return torch.load(ckpt, weights_only=False)[key]
+    return read_checkpoint(ckpt)[key]
 
 
 def test_parts_dataset_targets_follow_the_scene(synthetic_data):
@@ -112,7 +112,7 @@ def test_parts_dataset_matches_the_serving_functions(synthetic_data):
 def test_training_learns_and_checkpoints(synthetic_data, tmp_path):
     cfg = TrainConfig(data=str(synthetic_data), out=str(tmp_path), epochs=6, lr=3e-3, **TINY)
     summary = train(cfg)
-    state = torch.load(tmp_path / "ckpt.pt", weights_only=False)
+    state = read_checkpoint(tmp_path / "ckpt.pt")
     assert {"model", "best_model", "optimizer", "scheduler", "mean", "scale", "config"} <= set(state)
     assert state["epoch"] == summary["epochs"] == 6 and summary["stopped"] == "epochs"
     assert state["data_hash"] == "synthetic-0"
@@ -122,6 +122,8 @@ def test_training_learns_and_checkpoints(synthetic_data, tmp_path):
     assert max(h["val_object_class"] for h in history) > 0.9
     assert max(h["val_full_part"] for h in history) > 0.15
     assert summary["best_val_loss"] == min(h["val_loss"] for h in history)
+    assert state["history"] == history  # the checkpoint (loaded weights_only) keeps the same records
+    assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_training_is_reproducible_and_resumable(synthetic_data, tmp_path):
@@ -143,14 +145,14 @@ def test_augmented_training_is_reproducible_and_changes_the_run(synthetic_data, 
     runs = [train(TrainConfig(out=str(tmp_path / d), **(base | augment))) for d in "ab"]
     plain = train(TrainConfig(out=str(tmp_path / "c"), **base))
     assert runs[0]["weights_sha256"] == runs[1]["weights_sha256"] != plain["weights_sha256"]
-    assert torch.load(tmp_path / "a" / "ckpt.pt", weights_only=False)["config"]["jitter_shift"] == 3.0
+    assert read_checkpoint(tmp_path / "a" / "ckpt.pt")["config"]["jitter_shift"] == 3.0
 
 
 def test_time_limit_stops_gracefully(synthetic_data, tmp_path):
     cfg = TrainConfig(data=str(synthetic_data), out=str(tmp_path), epochs=50, time_limit_min=1e-4, **TINY)
     summary = train(cfg)
     assert summary["stopped"] == "time_limit" and summary["epochs"] == 1
-    assert math.isfinite(torch.load(tmp_path / "ckpt.pt", weights_only=False)["best_val"])
+    assert math.isfinite(read_checkpoint(tmp_path / "ckpt.pt")["best_val"])
 
 
 def test_regression_rotation_head(synthetic_data, tmp_path):

@@ -20,6 +20,7 @@ import torch
 from service.crops import CROP_SIZE
 from service.model import INPUT_NAME, ModelMetadata
 from training.net import NetConfig, PartNet, ProbabilityNet
+from training.train import read_checkpoint
 
 #: ONNX opset the exporter targets (recorded in the file's ``opset_import``).
 OPSET = 18
@@ -30,7 +31,7 @@ def load_checkpoint(path: str | Path, weights: str = "best_model") -> tuple[Part
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"checkpoint not found: {path}")
-    state = torch.load(path, weights_only=False, map_location="cpu")
+    state = read_checkpoint(path)
     if weights not in ("best_model", "model"):
         raise ValueError(f"weights must be 'best_model' or 'model', got {weights!r}")
     net = PartNet(NetConfig(**state["net_config"]))

@@ -29,15 +29,19 @@ import torch
 import torch.distributed as dist
 import torch.nn.functional as F
 from torch.nn.parallel import DistributedDataParallel
+from torch.optim.lr_scheduler import ReduceLROnPlateau
 from torch.utils.data import BatchSampler, DataLoader, DistributedSampler, SequentialSampler, Subset
 from tqdm import tqdm
 
 from service.crops import expand_channels
 from training.augment import soft_rotation_targets
+from training.curves import CURVES, plot_training_curves
 from training.data_engine import load_split
 from training.net import NetConfig, PartNet, angular_error
 from training.part_dataset import PartsDataset, manifest_data_hash
 
+#: The checkpoint file in a run folder.
+CHECKPOINT = "ckpt.pt"
 #: Learning rates of ``--lr-sweep`` (the paper's sweep, 1e-1 ... 1e-6).
 SWEEP_LRS: tuple[float, ...] = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
 
@@ -183,6 +187,11 @@ def validate(net: PartNet, ds, cfg: TrainConfig, rank: int, world: int) -> dict[
     return {k: v / n for k, v in zip(keys, totals[1:], strict=True)}
 
 
+def read_checkpoint(path: str | Path) -> dict:
+    """A ``ckpt.pt``'s state, loaded with ``weights_only=True``: it holds only tensors and JSON-able values."""
+    return torch.load(path, weights_only=True, map_location="cpu")
+
+
 def _save(path: Path, state: dict) -> None:
     tmp = path.with_suffix(".tmp")
     torch.save(state, tmp)
@@ -202,22 +211,29 @@ def _fmt_time(seconds: float) -> str:
     return f"{int(seconds // 60)}m{int(seconds % 60):02d}s"
 
 
-def train(cfg: TrainConfig, resume: bool = False) -> dict:
-    """Train, checkpoint every epoch into ``cfg.out``; return a summary (best val loss, epochs, speed)."""
-    t_start = time.monotonic()
-    rank, world, local_world = _world()
-    torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // local_world))
-    torch.manual_seed(cfg.seed)
-    out = Path(cfg.out)
-    ckpt_path = out / "ckpt.pt"
-    if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-    say = print if rank == 0 else (lambda *a, **k: None)
+def _copy_weights(net: torch.nn.Module) -> dict[str, torch.Tensor]:
+    return {k: v.clone() for k, v in net.state_dict().items()}
 
-    # --- data and normalisation statistics ---------------------------------------------------------
+
+@dataclass
+class Data:
+    """A run's parts: the train split (``train_ds``, whose epoch drives the jitter), the subsets trained and
+    validated on, the train loader and its sampler, the input channels and their normalisation statistics."""
+
+    channels: tuple[str, ...]
+    mean: np.ndarray
+    scale: np.ndarray
+    train_ds: PartsDataset
+    train_set: PartsDataset | Subset
+    val_set: PartsDataset | Subset
+    sampler: DistributedSampler
+    loader: DataLoader
+
+
+def load_data(cfg: TrainConfig, rank: int, world: int, statistics: tuple | None = None) -> Data:
+    """The train and val parts of ``cfg.data``, normalised with ``statistics`` ((mean, scale), e.g. a resumed
+    run's) or with statistics of ``cfg.stat_samples`` training samples."""
     channels = expand_channels(cfg.inputs)
-    net_cfg = cfg.net_config()
-    state = torch.load(ckpt_path, weights_only=False) if resume else None
     train_ds = PartsDataset(
         load_split(Path(cfg.data), "train"),
         channels,
@@ -225,8 +241,8 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         jitter=(cfg.jitter_shift, cfg.jitter_zoom),
         seed=cfg.seed,
     )
-    if state is not None:
-        mean, scale = np.asarray(state["mean"], np.float32), np.asarray(state["scale"], np.float32)
+    if statistics is not None:
+        mean, scale = (np.asarray(v, np.float32) for v in statistics)
     else:
         mean, scale = train_ds.statistics(cfg.stat_samples, cfg.seed)
     train_ds.mean, train_ds.scale = mean, scale
@@ -237,47 +253,55 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
         raise ValueError(f"{cfg.data}: the train and val splits need at least one part each")
     sampler = DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)
     loader = _batches(train_set, sampler, cfg.batch_size, cfg.workers)
+    return Data(channels, mean, scale, train_ds, train_set, val_set, sampler, loader)
 
-    # --- model, optimiser, schedule ---------------------------------------------------------------
-    net = PartNet(net_cfg)
-    model = DistributedDataParallel(net) if world > 1 else net
+
+def _optimiser(cfg: TrainConfig, net: PartNet) -> tuple[torch.optim.Optimizer, ReduceLROnPlateau]:
     if cfg.optimizer == "adam":
         optimizer = torch.optim.Adam(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     else:
         optimizer = torch.optim.SGD(net.parameters(), lr=cfg.lr, momentum=cfg.momentum, weight_decay=cfg.weight_decay)
-    scheduler = torch.optim.lr_scheduler.ReduceLROnPlateau(
-        optimizer, factor=cfg.plateau_factor, patience=cfg.plateau_patience
-    )
-    epoch, best_val, bad_epochs, history = 0, math.inf, 0, []
-    best_model = {k: v.clone() for k, v in net.state_dict().items()}
-    if state is not None:
-        net.load_state_dict(state["model"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        epoch, best_val, bad_epochs = state["epoch"], state["best_val"], state["bad_epochs"]
-        best_model, history = state["best_model"], state["history"]
-        say(f"resumed {ckpt_path} after epoch {epoch}, best val loss {best_val:.4f}")
-    say(
-        f"train {len(train_set)} parts, val {len(val_set)} parts, channels {list(channels)}, heads "
-        f"{list(cfg.heads)}, {world} process(es) x {torch.get_num_threads()} thread(s)"
-    )
+    return optimizer, ReduceLROnPlateau(optimizer, factor=cfg.plateau_factor, patience=cfg.plateau_patience)
 
-    # --- the loop ---------------------------------------------------------------------------------
-    limit_s = cfg.time_limit_min * 60 if cfg.time_limit_min else math.inf
-    val_s, stopped, speed = 0.0, None, 0.0
-    while epoch < cfg.epochs and stopped is None:
-        sampler.set_epoch(epoch)
-        train_ds.set_epoch(epoch)
-        torch.manual_seed(cfg.seed + 1000 * epoch + rank)  # dropout masks: reproducible per epoch and rank
-        model.train()
-        t_epoch, seen, sums = time.monotonic(), 0, {}
-        bar = tqdm(
-            loader,
-            desc=f"epoch {epoch + 1}/{cfg.epochs}",
-            disable=rank != 0,
-            mininterval=1.0 if sys.stderr.isatty() else 30.0,
-            dynamic_ncols=True,
-        )
+
+@dataclass
+class Progress:
+    """Where a run stands after its last finished epoch; ``history`` holds one record per epoch."""
+
+    epoch: int = 0
+    best_val: float = math.inf
+    bad_epochs: int = 0
+    history: list[dict] = field(default_factory=list)
+    stopped: str | None = None
+
+
+def train_epoch(
+    model: torch.nn.Module,
+    data: Data,
+    optimizer: torch.optim.Optimizer,
+    cfg: TrainConfig,
+    epoch: int,
+    rank: int,
+    world: int,
+    deadline: float = math.inf,
+) -> tuple[dict[str, float], int, float, bool]:
+    """One pass over this rank's share of the training parts: (per-key sums over the samples, samples seen,
+    samples/s over all ranks, whether rank 0's clock passing ``deadline`` (``time.monotonic()`` seconds)
+    stopped it early)."""
+    net_cfg = cfg.net_config()
+    data.sampler.set_epoch(epoch)
+    data.train_ds.set_epoch(epoch)
+    torch.manual_seed(cfg.seed + 1000 * epoch + rank)  # dropout masks: reproducible per epoch and rank
+    model.train()
+    t_epoch, seen, sums, speed = time.monotonic(), 0, {}, 0.0
+    bar = tqdm(
+        data.loader,
+        desc=f"epoch {epoch + 1}/{cfg.epochs}",
+        disable=rank != 0,
+        mininterval=1.0 if sys.stderr.isatty() else 30.0,
+        dynamic_ncols=True,
+    )
+    with bar:
         for x, y in bar:
             logits = model(x)
             losses = head_losses(logits, y, net_cfg, cfg.rotation_sigma)
@@ -295,75 +319,139 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
             postfix |= {f"acc_{h}": f"{sums[h] / seen:.3f}" for h in cfg.heads if h in sums}
             bar.set_postfix(postfix, refresh=False)
 
-            out_of_time = torch.tensor([time.monotonic() - t_start + val_s > limit_s])
+            stop = torch.tensor([time.monotonic() > deadline])
             if world > 1:
-                dist.broadcast(out_of_time, 0)
-            if out_of_time.item():
-                stopped = "time_limit"
-                break
-        bar.close()
-        epoch += 1
+                dist.broadcast(stop, 0)
+            if stop.item():
+                return sums, seen, speed, True
+    return sums, seen, speed, False
+
+
+def checkpoint_state(
+    cfg: TrainConfig,
+    net: PartNet,
+    best_model: dict[str, torch.Tensor],
+    optimizer: torch.optim.Optimizer,
+    scheduler: ReduceLROnPlateau,
+    progress: Progress,
+    data: Data,
+) -> dict:
+    """What ``ckpt.pt`` keeps: tensors (weights, optimiser state) and JSON-able values only."""
+    return {
+        "model": net.state_dict(),
+        "best_model": best_model,
+        "optimizer": optimizer.state_dict(),
+        "scheduler": scheduler.state_dict(),
+        "epoch": progress.epoch,
+        "best_val": progress.best_val,
+        "bad_epochs": progress.bad_epochs,
+        "history": progress.history,
+        "stopped": progress.stopped,
+        "config": asdict(cfg),
+        "net_config": net.config.to_dict(),
+        "channels": list(data.channels),
+        "mean": np.asarray(data.mean).tolist(),
+        "scale": np.asarray(data.scale).tolist(),
+        "data_hash": manifest_data_hash(cfg.data),
+    }
+
+
+def _restore(state: dict, net: PartNet, optimizer, scheduler) -> tuple[Progress, dict[str, torch.Tensor]]:
+    net.load_state_dict(state["model"])
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    progress = Progress(state["epoch"], state["best_val"], state["bad_epochs"], list(state["history"]))
+    return progress, state["best_model"]
+
+
+def _epoch_line(record: dict, val: dict, progress: Progress, cfg: TrainConfig, eta_s: float) -> str:
+    accs = " ".join(f"{h} {val[h]:.3f}" for h in cfg.heads if h in val)
+    rot = f" rot_err {val['rotation_error']:.1f}deg" if "rotation_error" in val else ""
+    return (
+        f"epoch {progress.epoch}: train loss {record['train_loss']:.4f} val loss {val['loss']:.4f} "
+        f"acc {accs}{rot} | {record['samples_per_s']:.0f} samples/s, lr {record['lr']:.1e}, "
+        f"elapsed {_fmt_time(record['elapsed_s'])}, ETA {_fmt_time(eta_s)}"
+        + (f" | best {progress.best_val:.4f}" if progress.bad_epochs else " | new best")
+    )
+
+
+def train(cfg: TrainConfig, resume: bool = False) -> dict:
+    """Train, checkpoint every epoch into ``cfg.out``; return a summary (best val loss, epochs, speed).
+
+    Rank 0 writes ``OUT/ckpt.pt`` (:func:`checkpoint_state`), appends the epoch's record to ``OUT/log.jsonl``
+    and redraws ``OUT/curves.png`` (:func:`training.curves.plot_training_curves`).
+    """
+    t_start = time.monotonic()
+    rank, world, local_world = _world()
+    torch.set_num_threads(cfg.threads or max(1, (os.cpu_count() or 1) // local_world))
+    torch.manual_seed(cfg.seed)
+    out = Path(cfg.out)
+    ckpt_path = out / CHECKPOINT
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+    say = print if rank == 0 else (lambda *a, **k: None)
+
+    # --- data, model, optimiser, schedule (or where a stopped run left them) -----------------------
+    state = read_checkpoint(ckpt_path) if resume else None
+    data = load_data(cfg, rank, world, None if state is None else (state["mean"], state["scale"]))
+    net = PartNet(cfg.net_config())
+    model = DistributedDataParallel(net) if world > 1 else net
+    optimizer, scheduler = _optimiser(cfg, net)
+    progress, best_model = Progress(), _copy_weights(net)
+    if state is not None:
+        progress, best_model = _restore(state, net, optimizer, scheduler)
+        say(f"resumed {ckpt_path} after epoch {progress.epoch}, best val loss {progress.best_val:.4f}")
+    say(
+        f"train {len(data.train_set)} parts, val {len(data.val_set)} parts, channels {list(data.channels)}, heads "
+        f"{list(cfg.heads)}, {world} process(es) x {torch.get_num_threads()} thread(s)"
+    )
+
+    # --- the loop: train an epoch, validate, keep the best weights, checkpoint -----------------------
+    limit_s = cfg.time_limit_min * 60 if cfg.time_limit_min else math.inf
+    val_s, speed = 0.0, 0.0
+    while progress.epoch < cfg.epochs and progress.stopped is None:
+        t_epoch = time.monotonic()
+        sums, seen, speed, timed_out = train_epoch(
+            model, data, optimizer, cfg, progress.epoch, rank, world,
+            deadline=t_start + limit_s - val_s,  # the last validation's time kept in hand
+        )  # fmt: skip
+        progress.epoch += 1
 
         t_val = time.monotonic()
-        val = validate(net, val_set, cfg, rank, world)
+        val = validate(net, data.val_set, cfg, rank, world)
         val_s = time.monotonic() - t_val
         scheduler.step(val["loss"])
-        if math.isfinite(val["loss"]) and val["loss"] < best_val:
-            best_val, bad_epochs = val["loss"], 0
-            best_model = {k: v.clone() for k, v in net.state_dict().items()}
+        if math.isfinite(val["loss"]) and val["loss"] < progress.best_val:
+            progress.best_val, progress.bad_epochs = val["loss"], 0
+            best_model = _copy_weights(net)
         else:
-            bad_epochs += 1
-        train_metrics = {f"train_{k}": v / max(seen, 1) for k, v in sums.items()}
-        record = {"epoch": epoch, "lr": optimizer.param_groups[0]["lr"], "samples_per_s": speed}
-        record |= train_metrics | {f"val_{k}": v for k, v in val.items()}
+            progress.bad_epochs += 1
+        if progress.bad_epochs >= cfg.patience:
+            progress.stopped = "early_stopping"
+        elif progress.epoch >= cfg.epochs or timed_out:
+            progress.stopped = "time_limit" if timed_out else "epochs"
+
+        record = {"epoch": progress.epoch, "lr": optimizer.param_groups[0]["lr"], "samples_per_s": speed}
+        record |= {f"train_{k}": v / max(seen, 1) for k, v in sums.items()} | {f"val_{k}": v for k, v in val.items()}
         record |= {"epoch_s": time.monotonic() - t_epoch, "val_s": val_s}
-        history.append(record)
-        if bad_epochs >= cfg.patience:
-            stopped = "early_stopping"
-        elif epoch >= cfg.epochs:
-            stopped = stopped or "epochs"
-        accs = " ".join(f"{h} {val[h]:.3f}" for h in cfg.heads if h in val)
-        rot = f" rot_err {val['rotation_error']:.1f}deg" if "rotation_error" in val else ""
+        progress.history.append(record)
         elapsed = time.monotonic() - t_start
-        remaining = 0.0 if stopped else min((cfg.epochs - epoch) * (time.monotonic() - t_epoch), limit_s - elapsed)
-        say(
-            f"epoch {epoch}: train loss {train_metrics['train_loss']:.4f} val loss {val['loss']:.4f} "
-            f"acc {accs}{rot} | {speed:.0f} samples/s, lr {record['lr']:.1e}, "
-            f"elapsed {_fmt_time(elapsed)}, ETA {_fmt_time(remaining)}"
-            + (f" | best {best_val:.4f}" if bad_epochs else " | new best")
-        )
+        eta_s = 0.0 if progress.stopped else min((cfg.epochs - progress.epoch) * record["epoch_s"], limit_s - elapsed)
+        say(_epoch_line(record | {"elapsed_s": elapsed}, val, progress, cfg, eta_s))
         if rank == 0:
-            _save(
-                ckpt_path,
-                {
-                    "model": net.state_dict(),
-                    "best_model": best_model,
-                    "optimizer": optimizer.state_dict(),
-                    "scheduler": scheduler.state_dict(),
-                    "epoch": epoch,
-                    "best_val": best_val,
-                    "bad_epochs": bad_epochs,
-                    "history": history,
-                    "config": asdict(cfg),
-                    "net_config": net_cfg.to_dict(),
-                    "channels": list(channels),
-                    "mean": np.asarray(mean).tolist(),
-                    "scale": np.asarray(scale).tolist(),
-                    "data_hash": manifest_data_hash(cfg.data),
-                    "stopped": stopped,
-                },
-            )
+            _save(ckpt_path, checkpoint_state(cfg, net, best_model, optimizer, scheduler, progress, data))
             with open(out / "log.jsonl", "a") as log:
                 log.write(json.dumps(record) + "\n")
+            plot_training_curves(progress.history, out / CURVES, title=f"{out.name}: {cfg.data}")
     if world > 1:
         dist.barrier()
     summary = {
         "rank": rank,
         "world_size": world,
         "checkpoint": str(ckpt_path),
-        "best_val_loss": best_val,
-        "epochs": epoch,
-        "stopped": stopped,
+        "best_val_loss": progress.best_val,
+        "epochs": progress.epoch,
+        "stopped": progress.stopped,
         "train_samples_per_s": speed,
         "minutes": (time.monotonic() - t_start) / 60,
         "weights_sha256": weights_sha256(net),
