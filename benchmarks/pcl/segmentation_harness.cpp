@@ -1,0 +1,157 @@
+// PCL 1.13's tabletop segmentation on one organized cloud, timed, for benchmarks/bench_segmentation.py.
+//
+// Objects (as PCL's organized_segmentation_demo): IntegralImageNormalEstimation (COVARIANCE_MATRIX),
+// OrganizedMultiPlaneSegmentation::segmentAndRefine for the planes, then
+// OrganizedConnectedComponentSegmentation with a EuclideanClusterComparator that excludes the plane labels;
+// clusters of at least MIN_OBJECT points are objects.
+// Parts (as PCL's LCCP example): SupervoxelClustering on the object points, then LCCPSegmentation.
+//
+// Usage: segmentation_harness IN OUT RUNS MIN_OBJECT
+// IN:  int32 height, int32 width, then height*width*3 float32 camera-frame points (metres, NaN = no reading).
+// OUT: height*width int32 object ids (0 = none), then height*width int32 LCCP segment ids (0 = none).
+// Prints one line per run: "objects_ms parts_ms" (wall time; the parts time excludes the objects time).
+#include <pcl/features/integral_image_normal.h>
+#include <pcl/point_cloud.h>
+#include <pcl/point_types.h>
+#include <pcl/segmentation/euclidean_cluster_comparator.h>
+#include <pcl/segmentation/lccp_segmentation.h>
+#include <pcl/segmentation/organized_connected_component_segmentation.h>
+#include <pcl/segmentation/organized_multi_plane_segmentation.h>
+#include <pcl/segmentation/supervoxel_clustering.h>
+
+#include <chrono>
+#include <cstdint>
+#include <cstdio>
+#include <cstdlib>
+#include <limits>
+#include <vector>
+
+using PointT = pcl::PointXYZRGBA;
+using Clock = std::chrono::steady_clock;
+
+// Planes, objects: OMPS + OCCS on the whole organized cloud. Returns per-point object ids (0 = none).
+static std::vector<std::int32_t> segment_objects(const pcl::PointCloud<PointT>::Ptr& cloud, int min_object) {
+  pcl::IntegralImageNormalEstimation<PointT, pcl::Normal> ne;
+  ne.setNormalEstimationMethod(ne.COVARIANCE_MATRIX);
+  ne.setMaxDepthChangeFactor(0.02f);
+  ne.setNormalSmoothingSize(10.0f);
+  pcl::PointCloud<pcl::Normal>::Ptr normals(new pcl::PointCloud<pcl::Normal>);
+  ne.setInputCloud(cloud);
+  ne.compute(*normals);
+
+  pcl::OrganizedMultiPlaneSegmentation<PointT, pcl::Normal, pcl::Label> mps;
+  mps.setMinInliers(10000);
+  mps.setAngularThreshold(pcl::deg2rad(3.0));
+  mps.setDistanceThreshold(0.02);
+  mps.setInputNormals(normals);
+  mps.setInputCloud(cloud);
+  std::vector<pcl::PlanarRegion<PointT>, Eigen::aligned_allocator<pcl::PlanarRegion<PointT>>> regions;
+  std::vector<pcl::ModelCoefficients> coefficients;
+  std::vector<pcl::PointIndices> inliers, label_indices, boundary_indices;
+  pcl::PointCloud<pcl::Label>::Ptr labels(new pcl::PointCloud<pcl::Label>);
+  mps.segmentAndRefine(regions, coefficients, inliers, labels, label_indices, boundary_indices);
+
+  auto comparator = std::make_shared<pcl::EuclideanClusterComparator<PointT, pcl::Label>>();
+  comparator->setInputCloud(cloud);
+  comparator->setLabels(labels);
+  auto exclude = std::make_shared<std::set<std::uint32_t>>();
+  for (std::size_t i = 0; i < label_indices.size(); ++i)
+    if (label_indices[i].indices.size() > 10000) exclude->insert(static_cast<std::uint32_t>(i));
+  comparator->setExcludeLabels(exclude);
+  comparator->setDistanceThreshold(0.01f, false);
+  pcl::PointCloud<pcl::Label> cluster_labels;
+  std::vector<pcl::PointIndices> clusters;
+  pcl::OrganizedConnectedComponentSegmentation<PointT, pcl::Label> occs(comparator);
+  occs.setInputCloud(cloud);
+  occs.segment(cluster_labels, clusters);
+
+  std::vector<std::int32_t> ids(cloud->size(), 0);
+  std::int32_t next = 1;
+  for (const auto& c : clusters) {
+    if (static_cast<int>(c.indices.size()) < min_object) continue;
+    for (const auto i : c.indices) ids[i] = next;
+    ++next;
+  }
+  return ids;
+}
+
+// Parts: supervoxels of the object points and LCCP. Returns per-point segment ids (0 = none).
+static std::vector<std::int32_t> segment_parts(const pcl::PointCloud<PointT>::Ptr& cloud,
+                                               const std::vector<std::int32_t>& objects) {
+  const float voxel = 0.0075f, seed = 0.03f;
+  pcl::PointCloud<PointT>::Ptr object_cloud(new pcl::PointCloud<PointT>(*cloud));
+  const float nan = std::numeric_limits<float>::quiet_NaN();
+  for (std::size_t i = 0; i < object_cloud->size(); ++i)
+    if (objects[i] == 0) (*object_cloud)[i].x = (*object_cloud)[i].y = (*object_cloud)[i].z = nan;
+  std::vector<std::int32_t> ids(cloud->size(), 0);
+
+  pcl::SupervoxelClustering<PointT> sv(voxel, seed);
+  sv.setUseSingleCameraTransform(false);
+  sv.setInputCloud(object_cloud);
+  sv.setColorImportance(0.0f);
+  sv.setSpatialImportance(1.0f);
+  sv.setNormalImportance(4.0f);
+  std::map<std::uint32_t, pcl::Supervoxel<PointT>::Ptr> supervoxels;
+  sv.extract(supervoxels);
+  if (supervoxels.empty()) return ids;
+  std::multimap<std::uint32_t, std::uint32_t> adjacency;
+  sv.getSupervoxelAdjacency(adjacency);
+
+  pcl::LCCPSegmentation<PointT> lccp;
+  lccp.setConcavityToleranceThreshold(10.0f);
+  lccp.setSanityCheck(true);
+  lccp.setSmoothnessCheck(true, voxel, seed, 0.1f);
+  lccp.setKFactor(0);
+  lccp.setMinSegmentSize(0);
+  lccp.setInputSupervoxels(supervoxels, adjacency);
+  lccp.segment();
+  pcl::PointCloud<pcl::PointXYZL>::Ptr labelled = sv.getLabeledCloud();
+  lccp.relabelCloud(*labelled);
+  for (std::size_t i = 0; i < labelled->size(); ++i) ids[i] = static_cast<std::int32_t>((*labelled)[i].label);
+  return ids;
+}
+
+int main(int argc, char** argv) {
+  if (argc != 5) {
+    std::fprintf(stderr, "usage: %s IN OUT RUNS MIN_OBJECT\n", argv[0]);
+    return 2;
+  }
+  const int runs = std::max(1, std::atoi(argv[3]));
+  const int min_object = std::atoi(argv[4]);
+  std::FILE* in = std::fopen(argv[1], "rb");
+  if (!in) { std::perror(argv[1]); return 1; }
+  std::int32_t dims[2];
+  if (std::fread(dims, sizeof(std::int32_t), 2, in) != 2) { std::fprintf(stderr, "short header\n"); return 1; }
+  const std::size_t height = dims[0], width = dims[1], n = height * width;
+  std::vector<float> xyz(n * 3);
+  if (std::fread(xyz.data(), sizeof(float), xyz.size(), in) != xyz.size()) {
+    std::fprintf(stderr, "short data\n");
+    return 1;
+  }
+  std::fclose(in);
+  pcl::PointCloud<PointT>::Ptr cloud(new pcl::PointCloud<PointT>(width, height));
+  for (std::size_t i = 0; i < n; ++i) {
+    (*cloud)[i].x = xyz[3 * i];
+    (*cloud)[i].y = xyz[3 * i + 1];
+    (*cloud)[i].z = xyz[3 * i + 2];
+    (*cloud)[i].rgba = 0xff808080u;
+  }
+  cloud->is_dense = false;
+
+  std::vector<std::int32_t> objects, parts;
+  for (int r = 0; r < runs; ++r) {
+    const auto t0 = Clock::now();
+    objects = segment_objects(cloud, min_object);
+    const auto t1 = Clock::now();
+    parts = segment_parts(cloud, objects);
+    const auto t2 = Clock::now();
+    std::printf("%.4f %.4f\n", std::chrono::duration<double, std::milli>(t1 - t0).count(),
+                std::chrono::duration<double, std::milli>(t2 - t1).count());
+  }
+  std::FILE* o = std::fopen(argv[2], "wb");
+  if (!o) { std::perror(argv[2]); return 1; }
+  std::fwrite(objects.data(), sizeof(std::int32_t), n, o);
+  std::fwrite(parts.data(), sizeof(std::int32_t), n, o);
+  std::fclose(o);
+  return 0;
+}

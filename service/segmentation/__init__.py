@@ -1,0 +1,155 @@
+"""Bottom-up segmentation of a depth frame into support planes, objects and their parts (numpy + OpenCV).
+
+``segment_frame(depth_m, intrinsics)`` works on a grid of ``patch_px`` square surface patches
+(``patches``): support planes by RANSAC with a least-squares refit (``planes``), objects as connected
+regions off the planes split at depth jumps (``objects``), parts by LCCP's convexity criterion (``parts``).
+The patch labels are then carried to the pixels: a pixel takes its patch's segment when it has a reading
+within the depth-jump threshold of the patch's depth, or, in a patch left out (one across an outline),
+the segment of the nearest neighbouring patch with one, within that threshold. Every segment keeps pixels:
+a patch's depths have a spread of at most a quarter of the threshold, so most lie within it of their mean.
+
+Camera frame (OpenCV): x right, y down, z forward; metres. Pixels (u, v) = (column, row).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from service.camera import Intrinsics
+from service.segmentation.objects import find_objects
+from service.segmentation.params import SegmenterParams
+from service.segmentation.parts import split_parts
+from service.segmentation.patches import PatchGrid, build_patches
+from service.segmentation.planes import Plane, find_planes
+
+__all__ = ["Plane", "SegmenterParams", "Segmentation", "segment_frame"]
+
+#: Depths beyond this (metres) count as no reading.
+_MAX_DEPTH_M = 1000.0
+
+
+@dataclass
+class Segmentation:
+    """What :func:`segment_frame` found in one frame."""
+
+    #: (H, W) uint16: 0 = no object (support surfaces, no reading, rejected regions), k = segment id 1..N.
+    segments: np.ndarray
+    #: The segment ids of each object found, objects largest first.
+    objects: list[list[int]]
+    #: The support planes found, largest first (camera frame, metres).
+    planes: list[Plane]
+    #: Milliseconds per stage: patches, planes, objects, parts, pixels, total.
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def n_segments(self) -> int:
+        return sum(len(ids) for ids in self.objects)
+
+
+def segment_frame(
+    depth_m: np.ndarray,
+    intrinsics: Intrinsics,
+    params: SegmenterParams = SegmenterParams(),
+    intensity: np.ndarray | None = None,
+) -> Segmentation:
+    """Segment one frame. ``depth_m``: (H, W) float camera-frame depth in metres, NaN or <= 0 = no reading.
+
+    ``intensity`` (H, W) is accepted for callers that have it and checked for shape; the segmentation is
+    geometric and does not use it. Raises ``service.pipeline.FrameError`` naming ``depth`` for a depth
+    image that is not 2-D, too small, or has no valid reading (the API answers 422).
+    """
+    start = time.perf_counter()
+    z = _check_depth(depth_m, params)
+    if intensity is not None and np.shape(intensity)[:2] != z.shape:
+        _frame_error("intensity", f"has shape {np.shape(intensity)}, depth has {z.shape}")
+    timings: dict[str, float] = {}
+    clock = [start]
+
+    def lap(name: str) -> None:
+        now = time.perf_counter()
+        timings[name] = (now - clock[0]) * 1000.0
+        clock[0] = now
+
+    grid = build_patches(z, intrinsics, params)
+    lap("patches")
+    planes, plane_label, outline = find_planes(grid, params)
+    lap("planes")
+    n_objects, objects = find_objects(grid, plane_label, planes, outline, params)
+    lap("objects")
+    patch_segments, object_ids = split_parts(grid, objects, n_objects, params)
+    lap("parts")
+    segments = _to_pixels(patch_segments, grid, z, params.patch_px)
+    lap("pixels")
+    timings["total"] = (time.perf_counter() - start) * 1000.0
+    return Segmentation(segments, object_ids, planes, timings)
+
+
+def _frame_error(field_name: str, message: str):
+    from service.pipeline import FrameError  # here: the pipeline imports this package
+
+    raise FrameError(field_name, message)
+
+
+def _check_depth(depth_m: np.ndarray, params: SegmenterParams) -> np.ndarray:
+    """The depth as (H, W) float32 metres with 0 where there is no reading (NaN, inf, <= 0, > 1 km)."""
+    depth = np.asarray(depth_m)
+    if depth.ndim != 2:
+        _frame_error("depth", f"must be a 2-D image, got shape {depth.shape}")
+    if not (np.issubdtype(depth.dtype, np.floating) or np.issubdtype(depth.dtype, np.integer)):
+        _frame_error("depth", f"must be numeric (metres), got dtype {depth.dtype}")
+    minimum = 3 * params.patch_px
+    if depth.shape[0] < minimum or depth.shape[1] < minimum:
+        _frame_error("depth", f"must be at least {minimum}x{minimum} pixels, got {depth.shape[1]}x{depth.shape[0]}")
+    z = np.array(depth, dtype=np.float32, order="C")  # a copy: cleaned in place
+    cv2.patchNaNs(z, 0.0)
+    cv2.threshold(z, _MAX_DEPTH_M, 0, cv2.THRESH_TOZERO_INV, dst=z)
+    cv2.threshold(z, 0, 0, cv2.THRESH_TOZERO, dst=z)
+    if cv2.countNonZero(z) == 0:
+        _frame_error("depth", "has no valid reading (all zero or missing)")
+    return z
+
+
+def _to_pixels(patch_segments: np.ndarray, grid: PatchGrid, z: np.ndarray, s: int) -> np.ndarray:
+    """Full-resolution (H, W) uint16 segments from the patch labels (see the module docstring).
+
+    A patch without a segment next to patches with one (a block across an object's outline) takes the
+    segment of the nearest of them (smallest depth: the outline's foreground side); then each pixel keeps
+    its patch's segment when its depth is within the patch's depth-jump threshold.
+    """
+    labels = patch_segments.astype(np.uint16)
+    depth = np.where(labels > 0, grid.points[..., 2], np.float32(np.inf))
+    jump = np.where(labels > 0, grid.jump, np.float32(0))
+    missing = labels == 0
+    for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
+        near = _shift(depth, dr, dc, np.float32(np.inf))
+        take = missing & (near < depth)
+        labels[take] = _shift(labels, dr, dc, 0)[take]
+        jump[take] = _shift(jump, dr, dc, np.float32(0))[take]
+        depth[take] = near[take]
+    depth[labels == 0] = 0
+    rows, cols = labels.shape
+    zc = z[: rows * s, : cols * s]
+    keep = cv2.compare(cv2.absdiff(zc, _up(depth, s)), _up(jump, s), cv2.CMP_LE)
+    keep &= cv2.compare(zc, 0, cv2.CMP_GT)
+    out = np.zeros(z.shape, dtype=np.uint16)
+    out[: rows * s, : cols * s] = cv2.bitwise_and(_up(labels, s), _up(labels, s), mask=keep)
+    return out
+
+
+def _up(a: np.ndarray, s: int) -> np.ndarray:
+    """Nearest-neighbour upsampling of a patch grid to pixels."""
+    return cv2.resize(a, (a.shape[1] * s, a.shape[0] * s), interpolation=cv2.INTER_NEAREST)
+
+
+def _shift(a: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
+    """``out[r, c] = a[r + dr, c + dc]`` (``fill`` outside)."""
+    out = np.full_like(a, fill)
+    rows, cols = a.shape
+    out[max(-dr, 0) : rows - max(dr, 0), max(-dc, 0) : cols - max(dc, 0)] = a[
+        max(dr, 0) : rows - max(-dr, 0), max(dc, 0) : cols - max(-dc, 0)
+    ]
+    return out

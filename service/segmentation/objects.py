@@ -1,0 +1,154 @@
+"""Objects: connected regions of patches off the support planes, split where depth jumps.
+
+Rules for what is not an object (sizes in full-resolution pixels):
+- fewer than ``min_object_px`` pixels;
+- touching the frame's outline while most of its patches lie near a support plane (a rim of floor or
+  table the plane fit missed), or touching it while thinner than ``sliver_width_px`` (a sliver of wall).
+
+Fragments split off an object by occlusion (back legs behind a seat, a stem under an overhang) join the
+object in front of them when they are near it in the image, behind it, much smaller, and their footprint
+on the support plane lies within the object's footprint grown by ``join_margin_m``: a desk behind a chair
+does not stand within the chair's footprint, the chair's own back legs do.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from service.segmentation.graph import components, relabel
+from service.segmentation.params import SegmenterParams
+from service.segmentation.patches import PatchGrid
+from service.segmentation.planes import Plane
+
+#: Footprint raster cell, metres.
+_FOOTPRINT_CELL_M = 0.01
+
+
+def find_objects(
+    grid: PatchGrid, plane_label: np.ndarray, planes: list[Plane], outline: np.ndarray, params: SegmenterParams
+) -> tuple[int, np.ndarray]:
+    """(count, (R, C) int32 object id per patch, 0 = none), ids 1..count in raster order."""
+    nodes = grid.valid & (plane_label < 0)
+    count, labels = components(nodes, grid.link_h, grid.link_v)
+    if count == 0:
+        return 0, labels
+    ids = labels.ravel()
+    pixels = np.bincount(ids, weights=grid.pixel_count.ravel(), minlength=count + 1)
+    keep = pixels >= params.min_object_px
+    keep[0] = False
+    touches = np.bincount(ids, weights=outline.ravel(), minlength=count + 1) > 0
+    if planes and touches[keep].any():
+        near = _near_planes(grid, planes, params.sliver_distance_m)
+        near_share = np.bincount(ids, weights=near.ravel(), minlength=count + 1) / np.maximum(
+            np.bincount(ids, minlength=count + 1), 1
+        )
+        keep &= ~(touches & (near_share > params.sliver_plane_fraction))
+    if touches[keep].any() and params.sliver_width_px > 0:
+        keep &= ~(touches & (_thickness_px(labels, count, params.patch_px) < params.sliver_width_px))
+    mapping = np.where(keep, np.arange(count + 1), 0)
+    if planes:
+        mapping = _join_occluded(grid, labels, mapping, pixels, planes[0], params)
+    return relabel(labels, mapping)
+
+
+def _near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:
+    near = np.zeros(grid.valid.shape, dtype=bool)
+    for plane in planes:
+        d = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
+        near |= np.abs(d) < distance_m
+    return near & grid.valid
+
+
+def _groups(labels: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
+    """Flat patch indices sorted by object id, and where each id 0..count starts in them (count + 2)."""
+    ids = labels.ravel()
+    order = np.argsort(ids, kind="stable")
+    starts = np.searchsorted(ids[order], np.arange(count + 2))
+    return order, starts
+
+
+def _thickness_px(labels: np.ndarray, count: int, patch_px: int) -> np.ndarray:
+    """Per object id: twice its largest inscribed radius, pixels (from the distance transform)."""
+    padded = np.pad(labels, 1)
+    distance = cv2.distanceTransform((padded > 0).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1].ravel()
+    order, starts = _groups(labels, count)
+    radius = np.zeros(count + 1)
+    nonempty = starts[1:-1] < starts[2:]
+    radius[1:][nonempty] = np.maximum.reduceat(distance[order], starts[1:-1][nonempty])
+    return 2.0 * radius * patch_px
+
+
+def _neighbour_pairs(labels: np.ndarray, reach: int) -> set[tuple[int, int]]:
+    """Unordered pairs (a < b) of different object ids within ``reach`` patches of each other."""
+    pairs = set()
+    rows, cols = labels.shape
+    for dr in range(0, reach + 1):
+        for dc in range(-reach, reach + 1):
+            if (dr, dc) <= (0, 0):
+                continue
+            a = labels[: rows - dr, max(-dc, 0) : cols - max(dc, 0)]
+            b = labels[dr:, max(dc, 0) : cols - max(-dc, 0) or None][:, : a.shape[1]]
+            keep = (a != b) & (a > 0) & (b > 0)
+            lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
+            pairs.update(zip(lo.tolist(), hi.tolist(), strict=True))
+    return pairs
+
+
+def _join_occluded(
+    grid: PatchGrid, labels: np.ndarray, mapping: np.ndarray, pixels: np.ndarray, ground: Plane, params
+) -> np.ndarray:
+    """``mapping`` with occlusion fragments mapped to the larger object in front of them."""
+    count = len(mapping) - 1
+    candidates = []
+    for a, b in _neighbour_pairs(labels, 2):
+        if mapping[a] and mapping[b]:
+            fragment, host = (a, b) if pixels[a] < pixels[b] else (b, a)
+            if pixels[fragment] <= params.join_max_size_ratio * pixels[host]:
+                candidates.append((fragment, host))
+    if not candidates:
+        return mapping
+    normal = np.asarray(ground.normal, dtype=np.float64)
+    axis_u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    axis_u /= np.linalg.norm(axis_u)
+    axis_v = np.cross(normal, axis_u)
+    order, starts = _groups(labels, count)
+    flat = grid.points.reshape(-1, 3)
+
+    def members(k: int) -> np.ndarray:
+        return flat[order[starts[k] : starts[k + 1]]].astype(np.float64)
+
+    margin_cells = int(np.ceil(params.join_margin_m / _FOOTPRINT_CELL_M))
+    # Smallest fragments first, each to its largest qualifying host.
+    for fragment, host in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
+        if mapping[fragment] != fragment:
+            continue  # already joined
+        frag_pts, host_pts = members(fragment), members(host)
+        if np.median(frag_pts[:, 2]) <= np.median(host_pts[:, 2]):
+            continue  # not behind: not occluded by it
+        inside = _inside_footprint(
+            np.stack([host_pts @ axis_u, host_pts @ axis_v], axis=1),
+            np.stack([frag_pts @ axis_u, frag_pts @ axis_v], axis=1),
+            margin_cells,
+        )
+        if inside >= params.join_inside_fraction:
+            mapping[mapping == fragment] = mapping[host]
+    return mapping
+
+
+def _inside_footprint(host_uv: np.ndarray, fragment_uv: np.ndarray, margin_cells: int) -> float:
+    """Share of ``fragment_uv`` (N, 2) plane coordinates (metres) inside the convex hull of ``host_uv``
+    grown by ``margin_cells`` raster cells."""
+    origin = np.minimum(host_uv.min(axis=0), fragment_uv.min(axis=0)) - (margin_cells + 1) * _FOOTPRINT_CELL_M
+    extent = np.maximum(host_uv.max(axis=0), fragment_uv.max(axis=0)) - origin
+    size = np.ceil(extent / _FOOTPRINT_CELL_M).astype(int) + margin_cells + 2
+    if size.max() > 2000:  # a footprint over 20 m across: nothing sensible to join
+        return 0.0
+    raster = np.zeros((size[1], size[0]), dtype=np.uint8)
+    hull = cv2.convexHull(((host_uv - origin) / _FOOTPRINT_CELL_M).astype(np.int32))
+    cv2.fillConvexPoly(raster, hull, 1)
+    if margin_cells:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_cells + 1, 2 * margin_cells + 1))
+        raster = cv2.dilate(raster, kernel)
+    cells = ((fragment_uv - origin) / _FOOTPRINT_CELL_M).astype(int)
+    return float(raster[cells[:, 1], cells[:, 0]].mean())

@@ -1,0 +1,102 @@
+"""The segmenter's parameters, with their units; they travel in the model file's metadata as JSON."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class SegmenterParams:
+    """Every parameter of :func:`service.segmentation.segment_frame`.
+
+    Lengths in metres, angles in degrees, sizes in full-resolution pixels unless the name says patches.
+    A depth-dependent threshold ``a + b z^2`` is in metres with ``z`` the camera-frame depth in metres.
+    """
+
+    #: Side of the square surface patches the segmenter works on, pixels (the frame is cut into a grid).
+    patch_px: int = 4
+    #: A patch needs at least this share of its pixels with a depth reading to take part.
+    min_patch_valid_fraction: float = 0.5
+    #: Depth jump between neighbouring patches (and within one) that separates surfaces: a + b z^2 metres.
+    depth_jump_a_m: float = 0.015
+    depth_jump_b_per_m: float = 0.03
+    #: Normals: PCL-style average 3D gradient over this many patches square (odd).
+    normal_window_patches: int = 3
+
+    #: Support planes: at most this many, each found by RANSAC over patches with normals.
+    max_planes: int = 3
+    #: RANSAC hypotheses per plane (one patch each: its centroid and normal) and its random seed.
+    ransac_hypotheses: int = 64
+    ransac_seed: int = 0
+    #: A patch lies on a plane within a + b z^2 metres of it and with its normal within this angle.
+    plane_distance_a_m: float = 0.01
+    plane_distance_b_per_m: float = 0.006
+    plane_angle_deg: float = 20.0
+    #: The largest plane needs this share of the valid patches; each further plane the second share and
+    #: a connected piece that reaches the frame's outline (image border or the outer no-reading area).
+    min_plane_fraction: float = 0.1
+    min_extra_plane_fraction: float = 0.05
+
+    #: Objects smaller than this (pixels) are dropped.
+    min_object_px: int = 300
+    #: An object touching the outline with more than this share of its patches near a support plane
+    #: (within ``sliver_distance_m``) is a sliver of a support surface, not an object.
+    sliver_plane_fraction: float = 0.5
+    sliver_distance_m: float = 0.03
+    #: An object is dropped as a wall sliver when it touches the outline and is thinner than this, pixels.
+    sliver_width_px: int = 12
+    #: Join a fragment split off by occlusion into the object in front of it when its footprint on the
+    #: support plane lies within the object's footprint grown by this margin (metres) ...
+    join_margin_m: float = 0.05
+    #: ... by at least this share of its patches, and it has at most this share of the object's size.
+    join_inside_fraction: float = 0.8
+    join_max_size_ratio: float = 0.5
+
+    #: Parts: neighbouring patches meet convexly when (n_i - n_j).(x_i - x_j) > 0 or their normals differ
+    #: by less than this angle (LCCP's concavity tolerance); concave pairs are cut.
+    concavity_tolerance_deg: float = 10.0
+    #: Convexity is tested between patches this many patches apart (1 = neighbours).
+    convexity_stride_patches: int = 1
+    #: Parts smaller than this (pixels) merge into the neighbour they share the longest border with.
+    min_part_px: int = 150
+    #: Bounds: at most this many parts per object and segments per frame (smallest merged/dropped first).
+    max_parts_per_object: int = 24
+    max_segments: int = 256
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+                raise ValueError(f"SegmenterParams.{f.name} must be a finite number, got {value!r}")
+            if value < 0:
+                raise ValueError(f"SegmenterParams.{f.name} must be >= 0, got {value!r}")
+            if f.type == "int" and not isinstance(value, int):
+                raise ValueError(f"SegmenterParams.{f.name} must be an integer, got {value!r}")
+        if self.patch_px < 1 or self.normal_window_patches < 1 or self.normal_window_patches % 2 == 0:
+            raise ValueError("SegmenterParams: patch_px must be >= 1 and normal_window_patches odd")
+        if self.convexity_stride_patches < 1 or self.max_segments < 1 or self.max_parts_per_object < 1:
+            raise ValueError("SegmenterParams: convexity_stride_patches, max_segments, max_parts_per_object >= 1")
+        if self.max_segments > 65535:
+            raise ValueError("SegmenterParams.max_segments must fit uint16 (<= 65535)")
+
+    def to_dict(self) -> dict[str, int | float]:
+        """JSON-ready dict of every parameter."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> SegmenterParams:
+        """Parameters from :meth:`to_dict` output; unknown keys raise, missing keys take the defaults."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"unknown segmenter parameters {unknown}")
+        types = {f.name: f.type for f in dataclasses.fields(cls)}
+        values = {}
+        for key, value in data.items():
+            if types[key] == "int" and isinstance(value, float) and value.is_integer():
+                value = int(value)
+            values[key] = value
+        return cls(**values)

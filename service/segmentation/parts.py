@@ -1,0 +1,140 @@
+"""Parts: each object split bottom-up at concave boundaries and kept whole across convex ones.
+
+LCCP's criterion (Stein et al., CVPR 2014) on the patch grid: two patches with centroids x_i, x_j and
+normals n_i, n_j (towards the camera, i.e. out of the surface) meet convexly when
+``(n_i - n_j) . (x_i - x_j) > 0`` or when their normals differ by less than ``concavity_tolerance_deg``.
+The link between neighbouring patches is tested on the patches ``convexity_stride_patches`` apart across
+it (a wider stride sees a rounded joint as the bend it is); concave links are cut and the parts are the
+connected pieces of each object. Pieces smaller than ``min_part_px`` merge into the neighbour they share
+the longest border with, and so do the smallest pieces of an object beyond ``max_parts_per_object``.
+"""
+
+from __future__ import annotations
+
+import heapq
+
+import numpy as np
+
+from service.segmentation.graph import border_lengths, components
+from service.segmentation.params import SegmenterParams
+from service.segmentation.patches import PatchGrid
+
+
+def concave_links(grid: PatchGrid, params: SegmenterParams) -> tuple[np.ndarray, np.ndarray]:
+    """(R, C - 1) and (R - 1, C) bool: links whose two sides meet concavely (False where unknown)."""
+    stride = params.convexity_stride_patches
+    lo, hi = (stride - 1) // 2, stride - 1 - (stride - 1) // 2
+    cos_tol = np.float32(np.cos(np.radians(params.concavity_tolerance_deg)))
+    out = []
+    for axis in (1, 0):
+        n = grid.points.shape[axis]
+        # Link k joins patch k and k + 1 along the axis; it is judged on patches k - lo and k + 1 + hi.
+        concave = np.zeros(_shape_minus_one(grid.valid.shape, axis), dtype=bool)
+        first, last = lo, n - 1 - hi  # links k in [first, last) have both judged patches in the grid
+        if last > first:
+            a = _take(slice(first - lo, last - lo), axis)
+            b = _take(slice(first + 1 + hi, last + 1 + hi), axis)
+            na, nb = grid.normals[a], grid.normals[b]
+            xa, xb = grid.points[a], grid.points[b]
+            known = grid.has_normal[a] & grid.has_normal[b]
+            bent = np.einsum("...i,...i->...", na, nb) < cos_tol
+            inward = np.einsum("...i,...i->...", na - nb, xa - xb) < 0
+            concave[_take(slice(first, last), axis)] = known & bent & inward
+        out.append(concave)
+    return out[0], out[1]
+
+
+def _shape_minus_one(shape: tuple[int, int], axis: int) -> tuple[int, int]:
+    return (shape[0], shape[1] - 1) if axis == 1 else (shape[0] - 1, shape[1])
+
+
+def _take(s: slice, axis: int) -> tuple[slice, slice]:
+    return (slice(None), s) if axis == 1 else (s, slice(None))
+
+
+def split_parts(
+    grid: PatchGrid, objects: np.ndarray, n_objects: int, params: SegmenterParams
+) -> tuple[np.ndarray, list[list[int]]]:
+    """Part (segment) id per patch, (R, C) int32 (0 = none), and each object's segment ids.
+
+    Segment ids run 1..N object by object; at most ``max_segments`` in all: beyond that the parts of the
+    smallest objects are merged into one segment each, and the smallest objects dropped if still too many.
+    """
+    same_h = (objects[:, :-1] == objects[:, 1:]) & (objects[:, :-1] > 0)
+    same_v = (objects[:-1] == objects[1:]) & (objects[:-1] > 0)
+    concave_h, concave_v = concave_links(grid, params)
+    nodes = objects > 0
+    _, pieces = components(nodes, grid.link_h & same_h & ~concave_h, grid.link_v & same_v & ~concave_v)
+    n_pieces = int(pieces.max(initial=0))
+    sizes = np.bincount(pieces.ravel(), weights=grid.pixel_count.ravel(), minlength=n_pieces + 1)
+    owner = np.zeros(n_pieces + 1, dtype=np.int64)
+    owner[pieces.ravel()] = objects.ravel()
+    borders = border_lengths(pieces, same_h, same_v)
+    root = _merge_small(sizes, owner, borders, params)
+    pieces = root[pieces]
+
+    object_pixels = np.bincount(objects.ravel(), weights=grid.pixel_count.ravel(), minlength=n_objects + 1)
+    parts_of = {k: [] for k in range(1, n_objects + 1)}
+    for piece in np.flatnonzero(root == np.arange(len(root)))[1:]:
+        parts_of[int(owner[piece])].append(int(piece))
+    order = sorted(parts_of, key=lambda k: (-object_pixels[k], k))
+    budget = params.max_segments
+    mapping = np.zeros(len(root), dtype=np.int32)
+    objects_out: list[list[int]] = []
+    next_id = 1
+    for rank, obj in enumerate(order):
+        pieces_here = sorted(parts_of[obj])
+        if not pieces_here or budget == 0:
+            continue
+        later = len(order) - rank - 1
+        if len(pieces_here) > budget - min(later, budget - 1):  # leave one segment for each later object
+            mapping[pieces_here] = next_id
+            ids = [next_id]
+        else:
+            ids = list(range(next_id, next_id + len(pieces_here)))
+            mapping[pieces_here] = ids
+        next_id += len(ids)
+        budget -= len(ids)
+        objects_out.append(ids)
+    return mapping[pieces], objects_out
+
+
+def _merge_small(sizes: np.ndarray, owner: np.ndarray, borders: dict, params: SegmenterParams) -> np.ndarray:
+    """Root piece of every piece after merging the small ones and those over the per-object cap."""
+    n = len(sizes)
+    parent = np.arange(n)
+    size = sizes.astype(np.float64).copy()
+    adjacency: list[dict[int, int]] = [{} for _ in range(n)]
+    for (a, b), length in borders.items():
+        if owner[a] == owner[b]:
+            adjacency[a][b] = length
+            adjacency[b][a] = length
+    count = np.bincount(owner[1:], minlength=int(owner.max(initial=0)) + 1)
+    heap = [(size[k], k) for k in range(1, n)]
+    heapq.heapify(heap)
+    while heap:
+        s, k = heapq.heappop(heap)
+        if parent[k] != k or s != size[k]:
+            continue  # merged away, or a stale entry
+        obj = owner[k]
+        if (s >= params.min_part_px and count[obj] <= params.max_parts_per_object) or not adjacency[k]:
+            continue
+        target = max(adjacency[k], key=lambda j: (adjacency[k][j], size[j], -j))
+        parent[k] = target
+        size[target] += size[k]
+        count[obj] -= 1
+        for j, length in adjacency[k].items():
+            if j == target:
+                continue
+            adjacency[j].pop(k, None)
+            adjacency[j][target] = adjacency[j].get(target, 0) + length
+            adjacency[target][j] = adjacency[target].get(j, 0) + length
+        adjacency[target].pop(k, None)
+        adjacency[k] = {}
+        heapq.heappush(heap, (size[target], target))
+    # Resolve chains to roots.
+    while True:
+        grand = parent[parent]
+        if np.array_equal(grand, parent):
+            return parent
+        parent = grand

@@ -1,0 +1,113 @@
+"""The frame as a grid of square surface patches: centroids, normals and which neighbours connect.
+
+A patch is a ``patch_px`` x ``patch_px`` pixel block; patch (r, c) covers pixel rows
+``[r s, r s + s)`` and columns ``[c s, c s + s)``. Its centroid is the back-projection of the block's
+centre pixel at the block's mean depth (camera frame, metres). A patch is valid when enough of its
+pixels have a reading and its depths do not jump inside it (a block across an object's outline is
+left out rather than averaged into a point that lies on neither surface). Neighbouring valid patches
+connect unless their depths differ by more than the depth-jump threshold ``a + b z^2``.
+
+Normals follow PCL's AVERAGE_3D_GRADIENT idea on the patch grid: the cross product of the summed
+connected horizontal and vertical centroid differences over a window of patches, oriented towards the
+camera (``n . x <= 0``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from service.camera import Intrinsics
+from service.segmentation.params import SegmenterParams
+
+
+@dataclass
+class PatchGrid:
+    """Per-patch geometry, (R, C) grids; camera frame, metres."""
+
+    #: (R, C, 3) float32 centroids (0 where invalid).
+    points: np.ndarray
+    #: (R, C, 3) float32 unit normals towards the camera (0 where undefined).
+    normals: np.ndarray
+    #: (R, C) bool: the patch has a centroid.
+    valid: np.ndarray
+    #: (R, C) bool: the patch has a normal.
+    has_normal: np.ndarray
+    #: (R, C - 1) and (R - 1, C) bool: patch (r, c) connects to (r, c + 1) / (r + 1, c).
+    link_h: np.ndarray
+    link_v: np.ndarray
+    #: (R, C) float32 depth-jump threshold at each patch, metres.
+    jump: np.ndarray
+    #: Number of valid pixels per patch, (R, C) int32.
+    pixel_count: np.ndarray
+
+
+def build_patches(depth: np.ndarray, intrinsics: Intrinsics, params: SegmenterParams) -> PatchGrid:
+    """Patch grid of ``depth`` (H, W) float32 metres, 0 = no reading.
+
+    Rows and columns beyond the last whole patch are left out (they get no segment).
+    """
+    s = params.patch_px
+    rows, cols = depth.shape[0] // s, depth.shape[1] // s
+    size = (cols, rows)
+    filled = depth[: rows * s, : cols * s]
+    # Block means by OpenCV's area resampling: of the depths (0 where missing), their squares, the readings.
+    readings = cv2.compare(filled, 0, cv2.CMP_GT)  # 255 where there is a reading
+    share = cv2.resize(readings, size, interpolation=cv2.INTER_AREA).astype(np.float32) / np.float32(255)
+    mean_all = cv2.resize(filled, size, interpolation=cv2.INTER_AREA)
+    square_all = cv2.resize(cv2.multiply(filled, filled), size, interpolation=cv2.INTER_AREA)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = mean_all / share
+        spread = np.sqrt(np.maximum(square_all / share - mean * mean, 0))
+    count = np.rint(share * (s * s)).astype(np.int32)
+    jump = np.float32(params.depth_jump_a_m) + np.float32(params.depth_jump_b_per_m) * mean * mean
+    # A block across a depth jump has a spread of depths; a quarter of the threshold flags it.
+    ok = (share >= params.min_patch_valid_fraction) & (spread <= 0.25 * jump)
+    mean = np.where(ok, mean, np.float32(0)).astype(np.float32)
+    jump = np.where(ok, jump, np.float32(0)).astype(np.float32)
+
+    centre = (s - 1) / 2.0
+    ray_x = ((np.arange(cols) * s + centre - intrinsics.cx) / intrinsics.fx).astype(np.float32)
+    ray_y = ((np.arange(rows) * s + centre - intrinsics.cy) / intrinsics.fy).astype(np.float32)
+    points = np.empty((rows, cols, 3), dtype=np.float32)
+    points[..., 0] = mean * ray_x[None, :]
+    points[..., 1] = mean * ray_y[:, None]
+    points[..., 2] = mean
+
+    limit_h = np.minimum(jump[:, :-1], jump[:, 1:])
+    link_h = ok[:, :-1] & ok[:, 1:] & (np.abs(mean[:, :-1] - mean[:, 1:]) <= limit_h)
+    limit_v = np.minimum(jump[:-1], jump[1:])
+    link_v = ok[:-1] & ok[1:] & (np.abs(mean[:-1] - mean[1:]) <= limit_v)
+    normals, has_normal = _normals(points, link_h, link_v, params.normal_window_patches)
+    return PatchGrid(points, normals, ok, has_normal, link_h, link_v, jump, np.where(ok, count, 0))
+
+
+def _normals(points: np.ndarray, link_h: np.ndarray, link_v: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Unit normals (R, C, 3) towards the camera and their mask from connected centroid differences.
+
+    The horizontal differences of the links touching a patch's window are summed (and the vertical ones);
+    the normal is ``sum_v x sum_h``. A patch needs links in both directions within its window.
+    """
+    rows, cols = link_v.shape[0] + 1, link_h.shape[1] + 1
+    diff_h = np.zeros((rows, cols, 3), dtype=np.float32)
+    diff_h[:, :-1] = np.where(link_h[..., None], points[:, 1:] - points[:, :-1], 0)
+    diff_v = np.zeros((rows, cols, 3), dtype=np.float32)
+    diff_v[:-1] = np.where(link_v[..., None], points[1:] - points[:-1], 0)
+    n_h = np.zeros((rows, cols), dtype=np.float32)
+    n_h[:, :-1] = link_h
+    n_v = np.zeros((rows, cols), dtype=np.float32)
+    n_v[:-1] = link_v
+    size = (window, window)
+    sum_h = cv2.boxFilter(diff_h, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    sum_v = cv2.boxFilter(diff_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    count_h = cv2.boxFilter(n_h, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    count_v = cv2.boxFilter(n_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    normals = np.cross(sum_v, sum_h)
+    length = np.linalg.norm(normals, axis=-1)
+    valid = link_h.any() and link_v.any()
+    has = (count_h > 0.5) & (count_v > 0.5) & (length > 0) & valid & (points[..., 2] > 0)
+    facing = np.einsum("rci,rci->rc", normals, points)
+    scale = np.where(has, np.where(facing > 0, -1.0, 1.0) / np.where(has, length, 1), 0).astype(np.float32)
+    return normals * scale[..., None], has

@@ -1,0 +1,125 @@
+"""Support planes (floor, table tops, walls) found by RANSAC on the patch grid with a least-squares refit.
+
+No assumption about where the floor is: the camera may be tilted and at any height. Each hypothesis is one
+patch's centroid and normal; a patch supports a plane when it lies within ``a + b z^2`` metres of it and its
+normal is within ``plane_angle_deg``. The best hypothesis (most supporting patches among those not yet
+taken by an earlier plane, each patch counted once) is refitted by least squares (twice) to its supporters.
+The largest plane must hold ``min_plane_fraction`` of the valid patches; each further plane
+``min_extra_plane_fraction`` and a connected piece that reaches the frame's outline (the image border or the
+no-reading area around the frame), so that a table-like seat or box top in mid-frame is not taken for support.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from service.segmentation.params import SegmenterParams
+from service.segmentation.patches import PatchGrid
+
+#: Patches sampled per plane to seed and score the RANSAC hypotheses.
+_SAMPLE = 768
+
+
+@dataclass(frozen=True)
+class Plane:
+    """A support plane ``normal . x + offset = 0`` (camera frame, metres; ``normal`` unit, towards the
+    camera, so ``offset`` > 0 is the camera's distance to the plane) and its pixel count."""
+
+    normal: tuple[float, float, float]
+    offset: float
+    pixels: int
+
+    def to_dict(self) -> dict:
+        return {"normal": list(self.normal), "offset_m": self.offset, "pixels": self.pixels}
+
+
+def outline_mask(valid: np.ndarray) -> np.ndarray:
+    """(R, C) bool: patches on the frame's outline (the grid border, or next to a missing patch that is
+    connected to the grid border)."""
+    missing = (~valid).astype(np.uint8)
+    padded = np.pad(missing, 1, constant_values=1)
+    _, labels = cv2.connectedComponents(padded, connectivity=4)
+    outside = (labels == labels[0, 0])[1:-1, 1:-1] & ~valid
+    near = cv2.dilate(outside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    near[0, :] = near[-1, :] = near[:, 0] = near[:, -1] = True
+    return near & valid
+
+
+def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], np.ndarray, np.ndarray]:
+    """Support planes, the (R, C) int8 plane index of each patch (-1 = none) and the outline mask."""
+    rows, cols = grid.valid.shape
+    label = np.full((rows, cols), -1, dtype=np.int8)
+    outline = outline_mask(grid.valid)
+    planes: list[Plane] = []
+    n_valid = int(grid.valid.sum())
+    if n_valid == 0:
+        return planes, label, outline
+    points = grid.points.reshape(-1, 3)
+    normals = grid.normals.reshape(-1, 3)
+    z = points[:, 2]
+    tolerance = np.float32(params.plane_distance_a_m) + np.float32(params.plane_distance_b_per_m) * z * z
+    cos_angle = np.float32(np.cos(np.radians(params.plane_angle_deg)))
+    free = grid.has_normal.reshape(-1).copy()
+    valid_flat = grid.valid.reshape(-1)
+    rng = np.random.default_rng(params.ransac_seed)
+    for index in range(params.max_planes):
+        candidates = np.flatnonzero(free)
+        needed = (params.min_plane_fraction if index == 0 else params.min_extra_plane_fraction) * n_valid
+        if len(candidates) < max(3, needed):
+            break
+        # Hypotheses are seeded and scored on a random sample of the free patches.
+        sample = rng.choice(candidates, size=min(_SAMPLE, len(candidates)), replace=False)
+        seeds = sample[: params.ransac_hypotheses]
+        hyp_n = normals[seeds]  # (K, 3)
+        hyp_d = -np.einsum("ki,ki->k", hyp_n, points[seeds])
+        dist = np.abs(points[sample] @ hyp_n.T + hyp_d[None, :])  # (M, K)
+        agree = normals[sample] @ hyp_n.T > cos_angle
+        score = ((dist < tolerance[sample, None]) & agree).sum(axis=0)
+        best = int(np.argmax(score))
+        normal, offset = hyp_n[best].astype(np.float64), float(hyp_d[best])
+        members = free
+        for _ in range(2):
+            members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
+            if members.sum() < 3:
+                break
+            normal, offset = _fit(points[members])
+        members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
+        # Patches without a normal that lie on the plane (near its edges) belong to it too.
+        loose = valid_flat & ~grid.has_normal.reshape(-1) & (label.reshape(-1) < 0)
+        members |= loose & (np.abs(points @ normal.astype(np.float32) + np.float32(offset)) < tolerance)
+        if members.sum() < needed or (index > 0 and not _reaches_outline(members.reshape(rows, cols), outline)):
+            free &= ~members  # not support: its patches stay for the objects, but seed no further plane
+            continue
+        label.reshape(-1)[members] = len(planes)
+        free &= ~members
+        pixels = int(grid.pixel_count.reshape(-1)[members].sum())
+        planes.append(Plane(tuple(float(c) for c in normal), offset, pixels))
+    return planes, label, outline
+
+
+def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> np.ndarray:
+    dist = np.abs(points @ normal.astype(np.float32) + np.float32(offset))
+    return free & (dist < tolerance) & (normals @ normal.astype(np.float32) > cos_angle)
+
+
+def _fit(points: np.ndarray) -> tuple[np.ndarray, float]:
+    """Least-squares plane through ``points`` (N, 3): unit normal towards the camera and offset."""
+    centre = points.mean(axis=0, dtype=np.float64)
+    cov = np.cov((points - centre).T.astype(np.float64))
+    _, vectors = np.linalg.eigh(cov)
+    normal = vectors[:, 0]
+    if normal @ centre > 0:
+        normal = -normal
+    return normal, float(-normal @ centre)
+
+
+def _reaches_outline(members: np.ndarray, outline: np.ndarray) -> bool:
+    """Whether the largest connected piece of ``members`` touches the frame's outline."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(members.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return False
+    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    return bool(outline[labels == largest].any())
