@@ -1,7 +1,7 @@
 """Frames per second of ``part-batch`` against a local ``part-serve`` process, by request concurrency.
 
 Builds a folder of ``--frames`` frames by copying the shared sample frames with small perturbations (depth noise
-of a few millimetres, intensity noise), starts ``python -m service.cli`` on a free port with ``--model`` (default:
+of a few millimetres, intensity noise), starts ``python -m service.api.cli`` on a free port with ``--model`` (default:
 the tests' tiny fixture model), and runs the batch over it once per ``--concurrency`` value, each time into a fresh
 results file. Prints frames/s and the mean server-side time per frame. ``--offline`` adds the in-process pipeline.
 
@@ -62,7 +62,7 @@ def free_port() -> int:
 
 def start_service(model: Path, workers: int, threads: int) -> tuple[subprocess.Popen, str]:
     port = free_port()
-    command = [sys.executable, "-m", "service.cli", "--model", str(model), "--port", str(port)]
+    command = [sys.executable, "-m", "service.api.cli", "--model", str(model), "--port", str(port)]
     command += ["--workers", str(workers), "--threads", str(threads), "--log-level", "warning"]
     process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL)
     url = f"http://127.0.0.1:{port}"

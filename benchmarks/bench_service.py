@@ -75,7 +75,8 @@ def model_time_ms(model_path: Path, arrays: dict[str, np.ndarray], repeats: int 
         Intrinsics(),
         1000.0,
     )
-    inputs = Perceiver(model).preprocess(frame).inputs
+    perceiver = Perceiver(model)
+    inputs = perceiver.inputs(perceiver.preprocess(frame))
     for _ in range(10):
         model.predict(inputs)
     times = []
@@ -124,7 +125,7 @@ def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
     cmd = [
         sys.executable,
         "-m",
-        "service.cli",
+        "service.api.cli",
         "--port",
         str(port),
         "--model",

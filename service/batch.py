@@ -43,17 +43,16 @@ from rich.text import Text
 
 from service.accuracy import accuracy_report, confusion_table, summary_table
 from service.client import DEFAULT_TIMEOUT_S, AsyncPerceptionClient, PerceptionError, ServiceUnavailable
+from service.errors import FieldError
 from service.frame_folders import (
     FrameFiles,
     FrameRequest,
-    decode_frame,
-    decode_images,
+    encoded_frame,
     list_frames,
     load_request,
     load_truth,
-    parse_options,
 )
-from service.pipeline import FrameError
+from service.imaging import MAX_PIXELS, decode_intensity, decode_segments
 from service.results import PerceptionResponse
 from service.visualize import write_overlay
 
@@ -144,8 +143,7 @@ class OfflineBackend:
         self.perceiver = Perceiver(PartModel(model_path))
 
     def _perceive(self, request: FrameRequest) -> PerceptionResponse:
-        options = parse_options(request)
-        return self.perceiver.perceive(decode_frame(request, options), options.objects, options.top_k)
+        return self.perceiver.perceive(encoded_frame(request))
 
     async def perceive(self, request: FrameRequest) -> PerceptionResponse:
         return await asyncio.to_thread(self._perceive, request)
@@ -207,7 +205,7 @@ def done_frames(out: Path) -> set[str]:
 def _error_record(name: str, exc: Exception) -> dict[str, Any]:
     if isinstance(exc, PerceptionError):
         error = exc.to_dict()
-    elif isinstance(exc, FrameError):
+    elif isinstance(exc, FieldError):
         error = {"status": None, "field": exc.field, "message": exc.message}
     else:
         error = {"status": None, "field": None, "message": f"{type(exc).__name__}: {exc}"}
@@ -215,7 +213,8 @@ def _error_record(name: str, exc: Exception) -> dict[str, Any]:
 
 
 def _visualize(request: FrameRequest, response: PerceptionResponse, folder: Path) -> None:
-    intensity, _, segments = decode_images(request.rgb, request.depth, request.segments)
+    intensity = decode_intensity(request.rgb, MAX_PIXELS)
+    segments = decode_segments(request.segments, MAX_PIXELS)
     write_overlay(folder / f"{request.name}.png", intensity, segments, response)
 
 
@@ -226,12 +225,12 @@ async def _process(
     try:
         request = await asyncio.to_thread(load_request, files)
         response = await backend.perceive(request)
-    except (PerceptionError, OSError, ValueError) as exc:  # one frame's failure (FrameError is a ValueError)
+    except (PerceptionError, OSError, ValueError) as exc:  # one frame's failure (FieldError is a ValueError)
         return _error_record(files.name, exc), False
     if visualize is not None:
         try:
             await asyncio.to_thread(_visualize, request, response, visualize)
-        except (FrameError, OSError, ValueError) as exc:
+        except (FieldError, OSError, ValueError) as exc:
             console.print(f"[yellow]overlay of {files.name} not written: {exc}")
     return {"frame": files.name, **response.model_dump(mode="json")}, True
 

@@ -160,14 +160,15 @@ def crop_object(
     return ObjectCrop(dense=dense, object_mask=object_mask, part_masks=part_masks, segment_ids=ids, box=box)
 
 
-def part_inputs(crop: ObjectCrop, channels: Sequence[str]) -> np.ndarray:
-    """Raw (unnormalised) inputs for every part of ``crop``: (P, len(channels), S, S) float32."""
-    p = len(crop.segment_ids)
-    out = np.empty((p, len(channels), CROP_SIZE, CROP_SIZE), dtype=np.float32)
+def part_inputs(crop: ObjectCrop, channels: Sequence[str], parts: np.ndarray | None = None) -> np.ndarray:
+    """Raw (unnormalised) inputs (P, len(channels), S, S) float32 for the parts of ``crop`` at the indices
+    ``parts`` (default: every part, in ``segment_ids`` order)."""
+    part_masks = crop.part_masks if parts is None else crop.part_masks[parts]
+    out = np.empty((len(part_masks), len(channels), CROP_SIZE, CROP_SIZE), dtype=np.float32)
     for k, name in enumerate(channels):
         if name == "mask":
             out[:, k] = crop.object_mask[None].astype(np.float32)
-            out[:, k][crop.part_masks] = 2.0
+            out[:, k][part_masks] = 2.0
         else:
             out[:, k] = crop.dense[_DENSE.index(name)][None]
     return out

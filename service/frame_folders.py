@@ -1,9 +1,10 @@
 """Frame folders in the plain layout (docs/conventions.md): listing frames, loading their files, decoding them.
 
 A frame ``NAME`` is ``NAME.rgb.png`` (or ``.rgb.jpg``), ``NAME.depth.png`` (uint16, ``depth_scale`` units per
-metre), ``NAME.segments.png`` (uint8/uint16 segment ids, 0 = background), the optional request options
-``NAME.json`` (``fx``, ``fy``, ``cx``, ``cy`` in pixels, ``depth_scale``, ``objects``, ``top_k``) and the optional
-ground truth ``NAME.truth.json``. Problems with one frame's files raise :class:`service.pipeline.FrameError`
+metre), ``NAME.segments.png`` (uint8/uint16 segment ids, 0 = background), each image also as a NumPy ``.npy`` file
+(``NAME.rgb.npy``: uint8 (H, W) or (H, W, 3) RGB; ``NAME.depth.npy``; ``NAME.segments.npy``), the optional request
+options ``NAME.json`` (``fx``, ``fy``, ``cx``, ``cy`` in pixels, ``depth_scale``, ``objects``, ``top_k``) and the
+optional ground truth ``NAME.truth.json``. Problems with one frame's files raise :class:`service.errors.FieldError`
 naming the file or field at fault, so a batch can record them and go on.
 """
 
@@ -14,19 +15,17 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from service.errors import FieldError
+from service.options import OPTION_KEYS, parse_options
+from service.pipeline import EncodedFrame
 
-from service.api.errors import ApiError
-from service.api.requests import PerceiveOptions, parse_options_text
-from service.imaging import ImageError, decode_depth, decode_intensity, decode_segments
-from service.pipeline import Frame, FrameError
-
-#: Keys allowed in ``NAME.json``: the request options of ``POST /v1/perceive``.
-OPTION_KEYS = frozenset(PerceiveOptions.model_fields)
-#: Largest image (width x height pixels) decoded, as the service's default limit.
-MAX_PIXELS = 4096 * 4096
-_RGB_SUFFIXES = (".rgb.png", ".rgb.jpg", ".rgb.jpeg")
-_SUFFIXES = (*_RGB_SUFFIXES, ".depth.png", ".segments.png", ".truth.json")
+#: File name endings of each image field, in order of preference when a frame has several.
+IMAGE_SUFFIXES = {
+    "rgb": (".rgb.png", ".rgb.jpg", ".rgb.jpeg", ".rgb.npy"),
+    "depth": (".depth.png", ".depth.npy"),
+    "segments": (".segments.png", ".segments.npy"),
+}
+_SUFFIXES = (*(s for suffixes in IMAGE_SUFFIXES.values() for s in suffixes), ".truth.json")
 
 
 @dataclass(frozen=True)
@@ -36,22 +35,28 @@ class FrameFiles:
     folder: Path
     name: str
 
-    @property
-    def rgb(self) -> Path:
-        """The first existing ``NAME.rgb.{png,jpg,jpeg}``, else the ``.png`` path."""
-        for suffix in _RGB_SUFFIXES:
+    def _image(self, field: str) -> Path:
+        """The first existing file of ``field`` in :data:`IMAGE_SUFFIXES` order, else the ``.png`` path."""
+        for suffix in IMAGE_SUFFIXES[field]:
             path = self.folder / f"{self.name}{suffix}"
             if path.is_file():
                 return path
-        return self.folder / f"{self.name}.rgb.png"
+        return self.folder / f"{self.name}{IMAGE_SUFFIXES[field][0]}"
+
+    @property
+    def rgb(self) -> Path:
+        """The first existing ``NAME.rgb.{png,jpg,jpeg,npy}``, else the ``.png`` path."""
+        return self._image("rgb")
 
     @property
     def depth(self) -> Path:
-        return self.folder / f"{self.name}.depth.png"
+        """``NAME.depth.png`` or ``NAME.depth.npy``."""
+        return self._image("depth")
 
     @property
     def segments(self) -> Path:
-        return self.folder / f"{self.name}.segments.png"
+        """``NAME.segments.png`` or ``NAME.segments.npy``."""
+        return self._image("segments")
 
     @property
     def options(self) -> Path:
@@ -90,7 +95,7 @@ def _read_json(path: Path, field: str) -> Any:
     try:
         return json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise FrameError(field, f"cannot read {path.name}: {exc}") from None
+        raise FieldError(field, f"cannot read {path.name}: {exc}") from None
 
 
 def load_options(files: FrameFiles) -> dict[str, Any]:
@@ -99,10 +104,10 @@ def load_options(files: FrameFiles) -> dict[str, Any]:
         return {}
     options = _read_json(files.options, "options")
     if not isinstance(options, dict):
-        raise FrameError("options", f"{files.options.name} must hold a JSON object")
+        raise FieldError("options", f"{files.options.name} must hold a JSON object")
     unknown = sorted(set(options) - OPTION_KEYS)
     if unknown:
-        raise FrameError("options", f"{files.options.name} has unknown keys {unknown}; allowed: {sorted(OPTION_KEYS)}")
+        raise FieldError("options", f"{files.options.name} has unknown keys {unknown}; allowed: {sorted(OPTION_KEYS)}")
     return options
 
 
@@ -112,7 +117,7 @@ def load_request(files: FrameFiles) -> FrameRequest:
     for field in ("rgb", "depth", "segments"):
         path = getattr(files, field)
         if not path.is_file():
-            raise FrameError(field, f"missing file {path.name}")
+            raise FieldError(field, f"missing file {path.name}")
         images[field] = path.read_bytes()
     return FrameRequest(name=files.name, options=load_options(files), **images)
 
@@ -124,41 +129,16 @@ def load_truth(files: FrameFiles) -> dict[str, Any] | None:
         return None
     truth = _read_json(files.truth, "truth")
     if not isinstance(truth, dict) or not isinstance(truth.get("class"), str):
-        raise FrameError("truth", f"{files.truth.name} must be an object with a string 'class'")
+        raise FieldError("truth", f"{files.truth.name} must be an object with a string 'class'")
     parts = truth.get("parts", {})
     if not isinstance(parts, dict) or not all(isinstance(v, str) and "." in v for v in parts.values()):
-        raise FrameError("truth", f"{files.truth.name}: 'parts' must map segment ids to '<class>.<part>' labels")
+        raise FieldError("truth", f"{files.truth.name}: 'parts' must map segment ids to '<class>.<part>' labels")
     if truth.get("rotation") is not None and not isinstance(truth["rotation"], int | float):
-        raise FrameError("truth", f"{files.truth.name}: 'rotation' must be a number of degrees")
+        raise FieldError("truth", f"{files.truth.name}: 'rotation' must be a number of degrees")
     return truth
 
 
-def decode_images(
-    rgb: bytes, depth: bytes, segments: bytes, max_pixels: int = MAX_PIXELS
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(intensity (H, W) uint8, depth (H, W) uint16, segments (H, W) int32) from encoded images, decoded and
-    checked the way the service does (:mod:`service.imaging`)."""
-    try:
-        return (
-            decode_intensity(rgb, max_pixels),
-            decode_depth(depth, max_pixels),
-            decode_segments(segments, max_pixels),
-        )
-    except ImageError as exc:
-        raise FrameError(exc.field, exc.message) from None
-
-
-def parse_options(request: FrameRequest) -> PerceiveOptions:
-    """The request's options validated exactly as the service validates them (defaults filled in)."""
-    try:
-        return parse_options_text(json.dumps(request.options))
-    except ApiError as exc:
-        raise FrameError(exc.field or "options", exc.message) from None
-
-
-def decode_frame(request: FrameRequest, options: PerceiveOptions | None = None) -> Frame:
-    """The pipeline's :class:`Frame` for ``request``, with the intrinsics and depth scale of ``options``
-    (default: :func:`parse_options` of the request)."""
-    options = options or parse_options(request)
-    intensity, depth, segments = decode_images(request.rgb, request.depth, request.segments)
-    return Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale)
+def encoded_frame(request: FrameRequest) -> EncodedFrame:
+    """The pipeline's :class:`service.pipeline.EncodedFrame` of ``request``: its options validated exactly as
+    the service validates them (defaults filled in)."""
+    return EncodedFrame(request.rgb, request.depth, request.segments, parse_options(request.options))

@@ -1,43 +1,54 @@
-"""Decoding and validating the request images (PNG / JPEG bytes) with OpenCV.
+"""Decoding and validating the request images: PNG / JPEG bytes with OpenCV, raw NumPy ``.npy`` arrays with numpy.
 
 Image sizes are read from the file header before anything is decoded, so a small file that would
-decompress into a huge image is refused without allocating it. Every error names the request field.
+decompress into a huge image is refused without allocating it; a ``.npy`` header must also claim exactly
+the bytes that follow it, and only plain arrays of the expected dtype and rank are loaded (never pickles).
+Every error names the request field.
 """
 
 from __future__ import annotations
 
+import io
+import math
 import struct
+import tokenize
 
 import cv2
 import numpy as np
 
+from service.errors import FieldError, TooLargeError
+
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 JPEG_SIGNATURE = b"\xff\xd8"
+#: The first bytes of every NumPy ``.npy`` file (its media type is :data:`NPY_MEDIA_TYPE`).
+NPY_SIGNATURE = b"\x93NUMPY"
+NPY_MEDIA_TYPE = "application/x-npy"
+#: Longest ``.npy`` header read (numpy's own default limit), in bytes.
+NPY_MAX_HEADER = 10_000
+#: Largest image decoded by default (width x height pixels); the service's ``--max-pixels``.
+MAX_PIXELS = 4096 * 4096
 #: JPEG start-of-frame markers (baseline, progressive, lossless, ...); 0xC4, 0xC8, 0xCC are not frames.
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 #: JPEG markers that carry no length field.
 _JPEG_STANDALONE = {0x01, 0xD8, *range(0xD0, 0xD8)}
 
 
-class ImageError(ValueError):
+class ImageError(FieldError):
     """An image that cannot be used; ``field`` names the request field."""
 
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
 
-
-class ImageTooLargeError(ImageError):
-    """An image with more pixels than the configured limit."""
+class ImageTooLargeError(ImageError, TooLargeError):
+    """An image with more pixels than the configured limit (HTTP 413)."""
 
 
 def image_format(data: bytes) -> str | None:
-    """``"png"``, ``"jpeg"`` or None from the file signature."""
+    """``"png"``, ``"jpeg"``, ``"npy"`` or None from the file signature."""
     if data.startswith(PNG_SIGNATURE):
         return "png"
     if data.startswith(JPEG_SIGNATURE):
         return "jpeg"
+    if data.startswith(NPY_SIGNATURE):
+        return "npy"
     return None
 
 
@@ -72,8 +83,67 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
-def decode_image(data: bytes, field: str, max_pixels: int, formats: tuple[str, ...] = ("png", "jpeg")) -> np.ndarray:
-    """Decode image bytes unchanged (bit depth and channels as stored, no EXIF rotation).
+_FORMAT_NAMES = {"png": "PNG", "jpeg": "JPEG", "npy": ".npy"}
+#: What numpy's header parser raises for a malformed header (it tokenizes and literal-evals the header text).
+_NPY_HEADER_ERRORS = (ValueError, TypeError, SyntaxError, RecursionError, OverflowError, tokenize.TokenError)
+
+
+def npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], np.dtype, int]:
+    """(shape, dtype, offset of the array data in bytes) of a ``.npy`` file (format 1.0 or 2.0), read with
+    numpy's header parser and nothing else of the file touched (C and Fortran order are both loaded)."""
+    stream = io.BytesIO(data)
+    readers = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+    try:
+        version = np.lib.format.read_magic(stream)
+        if version not in readers:
+            raise ValueError(f"format version {version[0]}.{version[1]}; 1.0 and 2.0 are read")
+        header = readers[version](stream, max_header_size=NPY_MAX_HEADER)
+    except _NPY_HEADER_ERRORS as exc:
+        raise ImageError(field, f"has an unreadable .npy header: {str(exc).splitlines()[0]}") from None
+    shape, _, dtype = header
+    return shape, dtype, stream.tell()
+
+
+def load_npy(
+    data: bytes, field: str, max_pixels: int, itemsizes: tuple[int, ...], channels: tuple[int, ...]
+) -> np.ndarray:
+    """A ``.npy`` array of unsigned integers (``itemsizes`` bytes each, any byte order, C or Fortran order),
+    shape (H, W) or (H, W, C) with C in ``channels``, as a C-contiguous native-order array.
+
+    Everything is checked on the header before the array is allocated: dtype (no objects, so nothing is ever
+    unpickled), rank, channels, the pixel limit, and that the header claims exactly the bytes present.
+    """
+    shape, dtype, offset = npy_header(data, field)
+    names = " or ".join(f"uint{8 * size}" for size in itemsizes)
+    if dtype.kind != "u" or dtype.itemsize not in itemsizes:
+        raise ImageError(field, f"must be a .npy array of {names}, got dtype {dtype}")
+    allowed = ["(H, W)", *(f"(H, W, {c})" for c in channels if c > 1)]
+    if len(shape) not in (2, 3) or (len(shape) == 3 and shape[2] not in channels):
+        raise ImageError(field, f"must be a .npy array of shape {' or '.join(allowed)}, got {shape}")
+    height, width = shape[:2]
+    if height < 1 or width < 1:
+        raise ImageError(field, f"has no pixels (.npy shape {shape})")
+    if width * height > max_pixels:
+        raise ImageTooLargeError(field, f"has {width}x{height} pixels, more than the limit of {max_pixels}")
+    claimed = math.prod(shape) * dtype.itemsize
+    if len(data) - offset != claimed:
+        raise ImageError(
+            field, f"holds {len(data) - offset} bytes of .npy array data, its header claims {shape} {dtype}: {claimed}"
+        )
+    image = np.load(io.BytesIO(data), allow_pickle=False)
+    return np.ascontiguousarray(image, dtype=dtype.newbyteorder("="))
+
+
+def decode_image(
+    data: bytes,
+    field: str,
+    max_pixels: int,
+    formats: tuple[str, ...] = ("png", "jpeg", "npy"),
+    npy_itemsizes: tuple[int, ...] = (1, 2),
+    npy_channels: tuple[int, ...] = (1, 3),
+) -> np.ndarray:
+    """Decode image bytes unchanged (bit depth and channels as stored, no EXIF rotation): PNG and JPEG with
+    OpenCV (3 channels in BGR order), ``.npy`` with :func:`load_npy` (channels as stored).
 
     Raises :class:`ImageError` for empty, unsupported or undecodable data and :class:`ImageTooLargeError`
     when width x height exceeds ``max_pixels``.
@@ -81,9 +151,12 @@ def decode_image(data: bytes, field: str, max_pixels: int, formats: tuple[str, .
     if not data:
         raise ImageError(field, "is empty")
     fmt = image_format(data)
-    allowed = " or ".join(f.upper() for f in formats)
     if fmt not in formats:
+        names = [_FORMAT_NAMES[f] for f in formats]
+        allowed = names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
         raise ImageError(field, f"is not a {allowed} file")
+    if fmt == "npy":
+        return load_npy(data, field, max_pixels, npy_itemsizes, npy_channels)
     size = header_size(data)
     if size is None or 0 in size:
         raise ImageError(field, f"has an unreadable {fmt.upper()} header")
@@ -101,21 +174,23 @@ def _channels(image: np.ndarray) -> int:
 
 
 def decode_intensity(data: bytes, max_pixels: int, field: str = "rgb") -> np.ndarray:
-    """PNG/JPEG, 8-bit, 1 or 3 channels (BGR as OpenCV stores it) -> (H, W) uint8 grey."""
-    image = decode_image(data, field, max_pixels)
+    """8-bit, 1 or 3 channels -> (H, W) uint8 grey. PNG/JPEG colours are converted as stored in the file;
+    a ``.npy`` (H, W, 3) array is read in RGB channel order."""
+    image = decode_image(data, field, max_pixels, npy_itemsizes=(1,))
     if image.dtype != np.uint8:
         raise ImageError(field, f"must be 8-bit, got {image.dtype.itemsize * 8}-bit")
     channels = _channels(image)
     if channels == 1:
         return image if image.ndim == 2 else image[:, :, 0]
     if channels == 3:
-        return cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        order = cv2.COLOR_RGB2GRAY if image_format(data) == "npy" else cv2.COLOR_BGR2GRAY
+        return cv2.cvtColor(image, order)
     raise ImageError(field, f"must have 1 or 3 channels, got {channels}")
 
 
 def decode_depth(data: bytes, max_pixels: int, field: str = "depth") -> np.ndarray:
-    """Single-channel 16-bit PNG -> (H, W) uint16 (depth units, 0 = no reading)."""
-    image = decode_image(data, field, max_pixels, formats=("png",))
+    """Single-channel 16-bit PNG or (H, W) uint16 ``.npy`` -> (H, W) uint16 (depth units, 0 = no reading)."""
+    image = decode_image(data, field, max_pixels, formats=("png", "npy"), npy_itemsizes=(2,), npy_channels=(1,))
     if _channels(image) != 1:
         raise ImageError(field, f"must have 1 channel, got {_channels(image)}")
     if image.dtype != np.uint16:
@@ -124,8 +199,9 @@ def decode_depth(data: bytes, max_pixels: int, field: str = "depth") -> np.ndarr
 
 
 def decode_segments(data: bytes, max_pixels: int, field: str = "segments") -> np.ndarray:
-    """Single-channel 8- or 16-bit PNG -> (H, W) int32 segment ids (0 = not part of an object)."""
-    image = decode_image(data, field, max_pixels, formats=("png",))
+    """Single-channel 8- or 16-bit PNG or (H, W) uint8/uint16 ``.npy`` -> (H, W) int32 segment ids (0 = not part
+    of an object)."""
+    image = decode_image(data, field, max_pixels, formats=("png", "npy"), npy_channels=(1,))
     if _channels(image) != 1:
         raise ImageError(field, f"must have 1 channel, got {_channels(image)}")
     if image.dtype not in (np.uint8, np.uint16):

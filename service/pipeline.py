@@ -1,23 +1,34 @@
-"""``perceive(frame)``: from one RGB-D frame and its segment mask to part labels, object class and rotation.
+"""The one orchestrator from an RGB-D frame and its segment mask to part labels, object class and rotation.
 
-Plain Python over numpy arrays, no HTTP: the API, the batch client's ``--offline`` mode and the
-evaluation all call it. It follows KServe's split so the HTTP layer can micro-batch ``predict``
-across requests: :meth:`Perceiver.preprocess` (validation, normals, crops, normalised inputs),
-:meth:`PartModel.predict` (one batched ONNX call), :meth:`Perceiver.postprocess` (labels, vote, rotation).
+Plain Python over numpy arrays, no HTTP: the API, the batch client (``--offline``, Ray) and the
+evaluation all call :class:`Perceiver`. It follows KServe's split: :meth:`Perceiver.preprocess`
+(validation, the segment scan and its bounds, object grouping), the network inputs made in bounded
+chunks (:meth:`Perceiver.input_chunks`: normals, crops, normalisation), ``predict`` (batched ONNX
+calls), :meth:`Perceiver.postprocess` (labels, vote, rotation).
+
+The stages are written once, in :meth:`Perceiver._stages`, as a sequence of steps; two drivers run
+them: :meth:`Perceiver.perceive` in the calling thread and :meth:`Perceiver.perceive_async`, which
+runs the CPU steps through an ``offload`` callable (a thread pool) and the model through an awaitable
+``predict`` (the HTTP layer's micro-batcher). Both give the same answer, the same checks and the same
+``timings_ms`` (milliseconds per stage).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Generator, Iterator, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, depth_to_metres
-from service.crops import crop_object, normalise, part_inputs, square_box
-from service.fusion import circular_mean_degrees, fuse_rotation_bins, part_weights, vote_object_class
+from service.crops import CROP_SIZE, crop_object, normalise, part_inputs, square_box
+from service.errors import FieldError
+from service.fusion import fuse_rotation, part_weights, vote_object_class
+from service.imaging import MAX_PIXELS, decode_depth, decode_intensity, decode_segments
 from service.model import ModelError, PartModel
+from service.options import PerceiveOptions
 from service.results import (
     LabelProbability,
     ModelInfo,
@@ -36,22 +47,30 @@ MIN_DEPTH_FRACTION = 0.2
 MIN_IMAGE_SIDE = 3
 _DEPTH_CHANNELS = {"depth", "normal_x", "normal_y", "normal_z"}
 
+Outputs = dict[str, np.ndarray]
 
-class FrameError(ValueError):
-    """Bad request content; ``field`` names the request field at fault."""
 
-    def __init__(self, field: str, message: str):
-        super().__init__(f"{field}: {message}")
-        self.field = field
-        self.message = message
+@dataclass(frozen=True)
+class Limits:
+    """Bounds on the work of one frame, checked before any crop is made.
+
+    ``max_segments``: most segments in a frame; ``max_segments_per_object``: most segments in one object;
+    ``chunk_parts``: most parts whose network inputs exist at once (about 0.9 MB each for 6 channels), so
+    the memory of a frame is bounded whatever its size; ``max_pixels``: largest image decoded.
+    """
+
+    max_segments: int = 256
+    max_segments_per_object: int = 64
+    chunk_parts: int = 32
+    max_pixels: int = MAX_PIXELS
 
 
 @dataclass
 class Frame:
-    """One request frame.
+    """One decoded frame.
 
     ``intensity``: (H, W) uint8 grey. ``depth``: (H, W) uint16, ``depth_scale`` units per metre, 0 = no
-    reading. ``segments``: (H, W) integer segment ids, 0 = not part of an object.
+    reading. ``segments``: (H, W) integer segment ids, 0 = not part of an object. ``intrinsics``: pixels.
     """
 
     intensity: np.ndarray
@@ -61,40 +80,72 @@ class Frame:
     depth_scale: float = DEFAULT_DEPTH_SCALE
 
 
+@dataclass(frozen=True)
+class EncodedFrame:
+    """One frame as a client sends it: the image files' bytes (PNG / JPEG) and the validated options."""
+
+    rgb: bytes
+    depth: bytes
+    segments: bytes
+    options: PerceiveOptions = field(default_factory=PerceiveOptions)
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What ``predict`` gives for one chunk of inputs: the heads' outputs and its timings (milliseconds)."""
+
+    outputs: Outputs
+    model_ms: float
+    queue_ms: float = 0.0
+
+
 @dataclass
 class _Part:
     segment_id: int
     pixels: int
     status: str
     reason: str | None = None
-    row: int | None = None  # row of this part in Prepared.inputs
+    row: int | None = None  # row of this part in the concatenated network inputs
+
+
+@dataclass
+class _Object:
+    segment_ids: list[int]
+    parts: list[_Part]
+    box: tuple[int, int, int]  # the square crop window (u0, v0, side), image pixels
+
+    @property
+    def rows(self) -> list[int]:
+        return [p.row for p in self.parts if p.row is not None]
 
 
 @dataclass
 class Prepared:
-    """Output of :meth:`Perceiver.preprocess`: normalised inputs (N, C, 96, 96) and their bookkeeping."""
+    """Output of :meth:`Perceiver.preprocess`: the frame, its objects and the bookkeeping of their parts."""
 
-    objects: list[tuple[list[int], list[_Part]]]
-    inputs: np.ndarray
+    frame: Frame
+    z: np.ndarray  # (H, W) float32 metres, NaN = no reading
+    objects: list[_Object]
     unassigned: list[int]
+    rows: int  # parts to classify
     timings_ms: dict[str, float]
 
 
 def _check_frame(frame: Frame) -> None:
     if frame.intensity.ndim != 2 or frame.depth.ndim != 2 or frame.segments.ndim != 2:
-        raise FrameError("rgb", "intensity, depth and segments must be single-channel 2-D images")
+        raise FieldError("rgb", "intensity, depth and segments must be single-channel 2-D images")
     if frame.depth.shape != frame.segments.shape:
-        raise FrameError("segments", f"size {frame.segments.shape[::-1]} differs from depth {frame.depth.shape[::-1]}")
+        raise FieldError("segments", f"size {frame.segments.shape[::-1]} differs from depth {frame.depth.shape[::-1]}")
     if frame.intensity.shape != frame.depth.shape:
-        raise FrameError("rgb", f"size {frame.intensity.shape[::-1]} differs from depth {frame.depth.shape[::-1]}")
+        raise FieldError("rgb", f"size {frame.intensity.shape[::-1]} differs from depth {frame.depth.shape[::-1]}")
     if min(frame.depth.shape) < MIN_IMAGE_SIDE:
-        raise FrameError(
+        raise FieldError(
             "depth", f"must be at least {MIN_IMAGE_SIDE}x{MIN_IMAGE_SIDE} pixels, got {frame.depth.shape[::-1]}"
         )
     if not np.issubdtype(frame.segments.dtype, np.integer) or (frame.segments.size and frame.segments.min() < 0):
-        raise FrameError("segments", "must hold non-negative integer segment ids")
+        raise FieldError("segments", "must hold non-negative integer segment ids")
     if not frame.depth_scale > 0:
-        raise FrameError("options.depth_scale", "must be positive")
+        raise FieldError("options.depth_scale", "must be positive")
 
 
 def group_objects(present: Sequence[int], objects: Sequence[Sequence[int]] | None) -> list[list[int]]:
@@ -103,7 +154,7 @@ def group_objects(present: Sequence[int], objects: Sequence[Sequence[int]] | Non
     Default (``objects`` None): all segments form one object.
     """
     if not present:
-        raise FrameError("segments", "the mask has no segments (all pixels are 0)")
+        raise FieldError("segments", "the mask has no segments (all pixels are 0)")
     if objects is None:
         return [list(present)]
     present_set, seen = set(present), set()
@@ -111,26 +162,54 @@ def group_objects(present: Sequence[int], objects: Sequence[Sequence[int]] | Non
     for k, group in enumerate(objects):
         ids = [int(i) for i in group]
         if not ids:
-            raise FrameError("options.objects", f"object {k} lists no segment ids")
+            raise FieldError("options.objects", f"object {k} lists no segment ids")
         missing = sorted(set(ids) - present_set)
         if missing:
-            raise FrameError("options.objects", f"object {k} lists segment ids absent from the mask: {missing}")
+            raise FieldError("options.objects", f"object {k} lists segment ids absent from the mask: {missing}")
         repeated = sorted(seen & set(ids))
         if repeated or len(set(ids)) != len(ids):
-            raise FrameError("options.objects", f"object {k} repeats segment ids {repeated or ids}")
+            raise FieldError("options.objects", f"object {k} repeats segment ids {repeated or ids}")
         seen |= set(ids)
         groups.append(ids)
     return groups
+
+
+# Steps the stages yield to a driver: run a function, run several side by side, or predict a chunk.
+@dataclass(frozen=True)
+class _Run:
+    fn: Callable[..., Any]
+    args: tuple = ()
+
+
+@dataclass(frozen=True)
+class _RunAll:
+    runs: tuple[_Run, ...]
+
+
+@dataclass(frozen=True)
+class _Predict:
+    inputs: np.ndarray
+
+
+_Stages = Generator[Any, Any, PerceptionResponse]
 
 
 class Perceiver:
     """The pipeline around one loaded model.
 
     ``min_pixels``: smallest segment (pixels) that is classified. ``min_depth_fraction``: smallest share of
-    a segment's pixels with depth for models that read depth or normals.
+    a segment's pixels with depth for models that read depth or normals. ``limits``: bounds on one frame's
+    work. ``observe(response, parts)``: called with every answer and its number of parts (metrics).
     """
 
-    def __init__(self, model: PartModel, min_pixels: int = MIN_PIXELS, min_depth_fraction: float = MIN_DEPTH_FRACTION):
+    def __init__(
+        self,
+        model: PartModel,
+        min_pixels: int = MIN_PIXELS,
+        min_depth_fraction: float = MIN_DEPTH_FRACTION,
+        limits: Limits = Limits(),
+        observe: Callable[[PerceptionResponse, int], None] | None = None,
+    ):
         if "full_part" not in model.metadata.heads:
             raise ModelError(
                 f"the pipeline needs a model with a 'full_part' head, {model.path} has {model.metadata.heads}"
@@ -139,27 +218,147 @@ class Perceiver:
         self.meta = model.metadata
         self.min_pixels = min_pixels
         self.min_depth_fraction = min_depth_fraction
+        self.limits = limits
+        self.observe = observe
         self.needs_depth = bool(_DEPTH_CHANNELS & set(self.meta.channels))
         self.needs_normals = any(c.startswith("normal_") for c in self.meta.channels)
 
+    # -- the drivers ------------------------------------------------------------------------------
+
+    def perceive(
+        self, frame: Frame | EncodedFrame, objects: Sequence[Sequence[int]] | None = None, top_k: int | None = None
+    ) -> PerceptionResponse:
+        """The whole pipeline for one frame in the calling thread. An :class:`EncodedFrame` is decoded first and
+        brings its own ``objects`` and ``top_k`` (the arguments override them)."""
+        stages = self._stages(frame, objects, top_k)
+        result = None
+        try:
+            while True:
+                step = stages.send(result)
+                if isinstance(step, _Predict):
+                    t0 = time.perf_counter()
+                    outputs = self.model.predict(step.inputs)
+                    result = Prediction(outputs, model_ms=(time.perf_counter() - t0) * 1000)
+                elif isinstance(step, _RunAll):
+                    result = [run.fn(*run.args) for run in step.runs]
+                else:
+                    result = step.fn(*step.args)
+        except StopIteration as done:
+            return done.value
+
+    async def perceive_async(
+        self,
+        frame: Frame | EncodedFrame,
+        predict: Callable[[np.ndarray], Awaitable[Prediction]],
+        offload: Callable[..., Awaitable[Any]],
+        objects: Sequence[Sequence[int]] | None = None,
+        top_k: int | None = None,
+    ) -> PerceptionResponse:
+        """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs each CPU step (e.g. in a thread
+        pool; the three image decodes side by side), ``predict(inputs)`` each model call."""
+        import asyncio
+
+        stages = self._stages(frame, objects, top_k)
+        result = None
+        try:
+            while True:
+                step = stages.send(result)
+                if isinstance(step, _Predict):
+                    result = await predict(step.inputs)
+                elif isinstance(step, _RunAll):
+                    done = await asyncio.gather(*(offload(r.fn, *r.args) for r in step.runs), return_exceptions=True)
+                    for outcome in done:  # the first bad field in request order wins
+                        if isinstance(outcome, BaseException):
+                            raise outcome
+                    result = done
+                else:
+                    result = await offload(step.fn, *step.args)
+        except StopIteration as finished:
+            return finished.value
+
+    # -- the stages, written once -----------------------------------------------------------------
+
+    def _stages(self, frame: Frame | EncodedFrame, objects, top_k) -> _Stages:
+        t_start = time.perf_counter()
+        timings: dict[str, float] = {}
+        if isinstance(frame, EncodedFrame):
+            options = frame.options
+            objects = options.objects if objects is None else objects
+            top_k = options.top_k if top_k is None else top_k
+            limit = self.limits.max_pixels
+            t0 = time.perf_counter()
+            intensity, depth, segments = yield _RunAll(
+                (
+                    _Run(decode_intensity, (frame.rgb, limit)),
+                    _Run(decode_depth, (frame.depth, limit)),
+                    _Run(decode_segments, (frame.segments, limit)),
+                )
+            )
+            timings["decode"] = (time.perf_counter() - t0) * 1000
+            frame = Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale)
+        top_k = 3 if top_k is None else top_k
+
+        t0 = time.perf_counter()
+        prepared = yield _Run(self.preprocess, (frame, objects))
+        chunks = self.input_chunks(prepared)
+        preprocess_ms = (time.perf_counter() - t0) * 1000
+        model_ms = queue_ms = 0.0
+        parts: list[Outputs] = []
+        while True:
+            t0 = time.perf_counter()
+            inputs = yield _Run(next, (chunks, None))
+            preprocess_ms += (time.perf_counter() - t0) * 1000
+            if inputs is None:
+                break
+            prediction = yield _Predict(inputs)
+            if not all(np.isfinite(v).all() for v in prediction.outputs.values()):
+                raise FieldError("options", "the frame's values are outside the model's numeric range")
+            parts.append(prediction.outputs)
+            model_ms += prediction.model_ms
+            queue_ms += prediction.queue_ms
+        timings.update(preprocess=preprocess_ms, queue=queue_ms, model=model_ms)
+        outputs = {h: np.concatenate([p[h] for p in parts]) for h in parts[0]} if parts else self._no_outputs()
+        prepared.timings_ms.update(timings)
+        response = self.postprocess(prepared, outputs, top_k)
+        response.timings_ms["total"] = (time.perf_counter() - t_start) * 1000
+        if self.observe is not None:
+            self.observe(response, sum(len(o.parts) for o in prepared.objects))
+        return response
+
+    def _no_outputs(self) -> Outputs:
+        return {h: np.zeros((0, self.meta.output_width(h)), np.float32) for h in self.meta.heads}
+
+    # -- preprocess -------------------------------------------------------------------------------
+
     def preprocess(self, frame: Frame, objects: Sequence[Sequence[int]] | None = None) -> Prepared:
-        """Validate the frame, crop each object (normals only at the pixels its crop samples), normalise."""
+        """Validate the frame and plan its work from the object pixels alone (most of a frame is background):
+        segment sizes, the bounds of :class:`Limits`, object grouping, crop boxes, which parts are classified."""
         t0 = time.perf_counter()
         _check_frame(frame)
-        # Everything per segment from the object pixels alone (most of a frame is background).
         w = frame.segments.shape[1]
         where = np.flatnonzero(frame.segments.ravel() != 0)  # ascending: row-major pixel indices
         ids_at = frame.segments.ravel()[where]
         counts = np.bincount(ids_at)
-        pixels = {int(i): int(counts[i]) for i in np.flatnonzero(counts)}
+        present = np.flatnonzero(counts)
+        if present.size > self.limits.max_segments:
+            raise FieldError(
+                "segments", f"has {present.size} segments, more than the limit of {self.limits.max_segments}"
+            )
+        pixels = {int(i): int(counts[i]) for i in present}
         groups = group_objects(list(pixels), objects)
+        for k, group in enumerate(groups):
+            if len(group) > self.limits.max_segments_per_object:
+                raise FieldError(
+                    "segments",
+                    f"object {k} has {len(group)} segments, more than the limit of "
+                    f"{self.limits.max_segments_per_object} per object",
+                )
         assigned = {i for g in groups for i in g}
         unassigned = [i for i in pixels if i not in assigned]
-
-        z = depth_to_metres(frame.depth, frame.depth_scale)
         if self.needs_depth:
             with_depth = np.bincount(ids_at[frame.depth.ravel()[where] > 0], minlength=len(counts))
-        prepared_objects, raws, row = [], [], 0
+
+        planned, row = [], 0
         for group in groups:
             member = np.zeros(len(counts), dtype=bool)
             member[group] = True
@@ -168,129 +367,133 @@ class Perceiver:
             box = square_box(int(at[0] // w), int(at[-1] // w) + 1, int(cols.min()), int(cols.max()) + 1)
             parts = []
             for sid in group:
-                n = pixels[sid]
-                if n < self.min_pixels:
-                    parts.append(_Part(sid, n, "too_small", f"segment has {n} pixels, fewer than {self.min_pixels}"))
-                    continue
-                if self.needs_depth:
-                    share = with_depth[sid] / n
-                    if share < self.min_depth_fraction:
-                        parts.append(
-                            _Part(
-                                sid,
-                                n,
-                                "no_depth",
-                                f"{share:.0%} of its pixels have depth, fewer than {self.min_depth_fraction:.0%}",
-                            )
-                        )
-                        continue
-                parts.append(_Part(sid, n, "classified", row=row))
-                row += 1
-            crop = crop_object(
-                frame.intensity, z, frame.segments, group, frame.intrinsics, box=box, normals=self.needs_normals
-            )
-            keep = [k for k, p in enumerate(parts) if p.status == "classified"]
-            if keep:
-                raws.append(part_inputs(crop, self.meta.channels)[keep])
-            prepared_objects.append((group, parts))
-
-        c = len(self.meta.channels)
-        raw = np.concatenate(raws) if raws else np.zeros((0, c, 96, 96), np.float32)
-        inputs = normalise(raw, np.array(self.meta.mean), np.array(self.meta.scale))
-        if not np.isfinite(inputs).all():
-            raise FrameError("options", "depth_scale and intrinsics give non-finite network inputs for this frame")
+                part = self._screen(sid, pixels[sid], with_depth[sid] if self.needs_depth else pixels[sid])
+                if part.status == "classified":
+                    part.row, row = row, row + 1
+                parts.append(part)
+            planned.append(_Object(group, parts, box))
+        z = depth_to_metres(frame.depth, frame.depth_scale)
         timings = {"preprocess": (time.perf_counter() - t0) * 1000}
-        return Prepared(objects=prepared_objects, inputs=inputs, unassigned=unassigned, timings_ms=timings)
+        return Prepared(frame=frame, z=z, objects=planned, unassigned=unassigned, rows=row, timings_ms=timings)
 
-    def postprocess(self, prepared: Prepared, outputs: dict[str, np.ndarray], top_k: int = 3) -> PerceptionResponse:
-        """Turn the model's outputs for ``prepared.inputs`` into the response."""
+    def _screen(self, segment_id: int, pixels: int, with_depth: int) -> _Part:
+        """Whether a segment is classified, or why not."""
+        if pixels < self.min_pixels:
+            return _Part(segment_id, pixels, "too_small", f"segment has {pixels} pixels, fewer than {self.min_pixels}")
+        share = with_depth / pixels
+        if self.needs_depth and share < self.min_depth_fraction:
+            reason = f"{share:.0%} of its pixels have depth, fewer than {self.min_depth_fraction:.0%}"
+            return _Part(segment_id, pixels, "no_depth", reason)
+        return _Part(segment_id, pixels, "classified")
+
+    def input_chunks(self, prepared: Prepared) -> Iterator[np.ndarray]:
+        """Normalised network inputs of the classified parts, in row order, at most ``limits.chunk_parts`` rows
+        (N, C, 96, 96) at a time: each object is cropped once, its parts' inputs made chunk by chunk."""
+        frame, meta, size = prepared.frame, self.meta, self.limits.chunk_parts
+        mean, scale = np.array(meta.mean), np.array(meta.scale)
+        for obj in prepared.objects:
+            keep = np.array([k for k, p in enumerate(obj.parts) if p.row is not None], dtype=np.int64)
+            if not keep.size:
+                continue
+            crop = crop_object(
+                frame.intensity,
+                prepared.z,
+                frame.segments,
+                obj.segment_ids,
+                frame.intrinsics,
+                box=obj.box,
+                normals=self.needs_normals,
+            )
+            for start in range(0, keep.size, size):
+                inputs = normalise(part_inputs(crop, meta.channels, keep[start : start + size]), mean, scale)
+                if not np.isfinite(inputs).all():
+                    raise FieldError(
+                        "options", "depth_scale and intrinsics give non-finite network inputs for this frame"
+                    )
+                yield inputs
+
+    def inputs(self, prepared: Prepared) -> np.ndarray:
+        """All of :meth:`input_chunks` in one array (N, C, 96, 96): for tests and benchmarks of small frames."""
+        chunks = list(self.input_chunks(prepared))
+        c = len(self.meta.channels)
+        return np.concatenate(chunks) if chunks else np.zeros((0, c, CROP_SIZE, CROP_SIZE), np.float32)
+
+    # -- postprocess ------------------------------------------------------------------------------
+
+    def postprocess(self, prepared: Prepared, outputs: Outputs, top_k: int = 3) -> PerceptionResponse:
+        """Turn the model's outputs for the prepared parts (rows in order) into the response."""
         t0 = time.perf_counter()
-        meta = self.meta
-        full = outputs["full_part"]
-        reduced = outputs.get("reduced_part")
-        rotation = outputs.get("rotation")
-        results = []
-        for group, parts in prepared.objects:
-            rows = np.array([p.row for p in parts if p.row is not None], dtype=np.int64)
-            pix = np.array([p.pixels for p in parts if p.row is not None])
-            weights = part_weights(pix, full[rows]) if rows.size else np.zeros(0)
-            weight_of_row = dict(zip(rows.tolist(), weights.tolist(), strict=True))
-            part_results = []
-            for p in parts:
-                if p.row is None:
-                    part_results.append(
-                        PartResult(
-                            segment_id=p.segment_id,
-                            pixels=p.pixels,
-                            status=p.status,
-                            reason=p.reason,
-                            label=None,
-                            probability=None,
-                            reduced_label=None,
-                            reduced_probability=None,
-                            top_k=[],
-                            weight=0.0,
-                        )
-                    )
-                    continue
-                probs = full[p.row]
-                order = np.argsort(-probs)[:top_k]
-                r_label, r_prob = None, None
-                if reduced is not None:
-                    r = int(np.argmax(reduced[p.row]))
-                    r_label, r_prob = meta.reduced_parts[r], float(reduced[p.row, r])
-                part_results.append(
-                    PartResult(
-                        segment_id=p.segment_id,
-                        pixels=p.pixels,
-                        status="classified",
-                        label=meta.full_parts[order[0]],
-                        probability=float(probs[order[0]]),
-                        reduced_label=r_label,
-                        reduced_probability=r_prob,
-                        top_k=[LabelProbability(label=meta.full_parts[i], probability=float(probs[i])) for i in order],
-                        weight=weight_of_row[p.row],
-                    )
-                )
-            object_class = rot = None
-            if rows.size:
-                votes = vote_object_class(full[rows], weights)
-                best = int(np.argmax(votes))
-                object_class = ObjectClassResult(
-                    label=meta.classes[best],
-                    probability=float(votes[best]),
-                    votes={c: float(v) for c, v in zip(meta.classes, votes, strict=True)},
-                )
-                rot = self._rotation(rotation[rows], weights) if rotation is not None else None
-            results.append(ObjectResult(segment_ids=group, object_class=object_class, rotation=rot, parts=part_results))
+        results = [self._object_result(obj, outputs, top_k) for obj in prepared.objects]
         timings = dict(prepared.timings_ms)
         timings["postprocess"] = (time.perf_counter() - t0) * 1000
         return PerceptionResponse(
-            model=ModelInfo(name=meta.name, version=meta.version),
+            model=ModelInfo(name=self.meta.name, version=self.meta.version),
             objects=results,
             unassigned_segment_ids=prepared.unassigned,
             timings_ms=timings,
         )
 
-    def _rotation(self, values: np.ndarray, weights: np.ndarray) -> RotationResult:
-        if self.meta.rotation["mode"] == "regression":
-            return RotationResult(
-                degrees=circular_mean_degrees(values[:, 0], weights), bin=None, bin_width_degrees=None, probability=None
+    def _object_result(self, obj: _Object, outputs: Outputs, top_k: int) -> ObjectResult:
+        full = outputs["full_part"]
+        rows = np.array(obj.rows, dtype=np.int64)
+        pix = np.array([p.pixels for p in obj.parts if p.row is not None])
+        weights = part_weights(pix, full[rows]) if rows.size else np.zeros(0)
+        weight_of_row = dict(zip(rows.tolist(), weights.tolist(), strict=True))
+        parts = [
+            self._part_result(p, outputs, top_k, weight_of_row[p.row]) if p.row is not None else _unclassified(p)
+            for p in obj.parts
+        ]
+        object_class = rotation = None
+        if rows.size:
+            votes = vote_object_class(full[rows], weights)
+            best = int(np.argmax(votes))
+            object_class = ObjectClassResult(
+                label=self.meta.classes[best],
+                probability=float(votes[best]),
+                votes={c: float(v) for c, v in zip(self.meta.classes, votes, strict=True)},
             )
-        degrees, best, prob = fuse_rotation_bins(values, weights)
-        return RotationResult(
-            degrees=degrees,
-            bin=best,
-            bin_width_degrees=float(self.meta.rotation["bin_width_degrees"]),
-            probability=prob,
+            if "rotation" in outputs:
+                rotation = self._rotation(outputs["rotation"][rows], weights)
+        return ObjectResult(segment_ids=obj.segment_ids, object_class=object_class, rotation=rotation, parts=parts)
+
+    def _part_result(self, part: _Part, outputs: Outputs, top_k: int, weight: float) -> PartResult:
+        meta = self.meta
+        probs = outputs["full_part"][part.row]
+        order = np.argsort(-probs)[:top_k]
+        reduced_label = reduced_probability = None
+        if "reduced_part" in outputs:
+            reduced = outputs["reduced_part"][part.row]
+            r = int(np.argmax(reduced))
+            reduced_label, reduced_probability = meta.reduced_parts[r], float(reduced[r])
+        return PartResult(
+            segment_id=part.segment_id,
+            pixels=part.pixels,
+            status="classified",
+            label=meta.full_parts[order[0]],
+            probability=float(probs[order[0]]),
+            reduced_label=reduced_label,
+            reduced_probability=reduced_probability,
+            top_k=[LabelProbability(label=meta.full_parts[i], probability=float(probs[i])) for i in order],
+            weight=weight,
         )
 
-    def perceive(
-        self, frame: Frame, objects: Sequence[Sequence[int]] | None = None, top_k: int = 3
-    ) -> PerceptionResponse:
-        """The whole pipeline for one frame: preprocess, one batched model call, postprocess."""
-        prepared = self.preprocess(frame, objects)
-        t0 = time.perf_counter()
-        outputs = self.model.predict(prepared.inputs)
-        prepared.timings_ms["model"] = (time.perf_counter() - t0) * 1000
-        return self.postprocess(prepared, outputs, top_k)
+    def _rotation(self, values: np.ndarray, weights: np.ndarray) -> RotationResult:
+        mode = self.meta.rotation["mode"]
+        degrees, best, probability = fuse_rotation(values, weights, mode)
+        width = float(self.meta.rotation["bin_width_degrees"]) if mode == "binned" else None
+        return RotationResult(degrees=degrees, bin=best, bin_width_degrees=width, probability=probability)
+
+
+def _unclassified(part: _Part) -> PartResult:
+    return PartResult(
+        segment_id=part.segment_id,
+        pixels=part.pixels,
+        status=part.status,
+        reason=part.reason,
+        label=None,
+        probability=None,
+        reduced_label=None,
+        reduced_probability=None,
+        top_k=[],
+        weight=0.0,
+    )

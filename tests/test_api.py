@@ -180,7 +180,7 @@ async def test_concurrent_requests_are_batched_and_kept_apart(tiny_model):
 
 def test_committed_openapi_document_is_current():
     committed = json.loads((REPO / "openapi" / "openapi.json").read_text())
-    assert committed == openapi_document(), "regenerate with: python -m service.cli openapi openapi/openapi.json"
+    assert committed == openapi_document(), "regenerate with: python -m service.api.cli openapi openapi/openapi.json"
 
 
 def test_openapi_documents_both_media_types_and_examples():

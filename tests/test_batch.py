@@ -267,7 +267,7 @@ def test_offline_backend_matches_the_pipeline(tiny_model_path):
 
 @pytest.fixture(scope="module")
 def served_url(tiny_model_path):
-    """The URL of ``part-serve`` (``python -m service.cli``) serving the fixture model on a free port."""
+    """The URL of ``part-serve`` (``python -m service.api.cli``) serving the fixture model on a free port."""
     import socket
     import subprocess
     import sys
@@ -277,7 +277,7 @@ def served_url(tiny_model_path):
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    command = [sys.executable, "-m", "service.cli", "--model", str(tiny_model_path), "--port", str(port)]
+    command = [sys.executable, "-m", "service.api.cli", "--model", str(tiny_model_path), "--port", str(port)]
     process = subprocess.Popen([*command, "--log-level", "warning"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     url = f"http://127.0.0.1:{port}"
     try:

@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from service.model import PartModel
-from service.pipeline import MIN_PIXELS, FrameError, Perceiver
+from service.errors import FieldError
+from service.pipeline import MIN_PIXELS, Perceiver
 from service.results import PerceptionResponse
 from tests.conftest import SAMPLE_NAMES, load_sample_frame
 from tests.fixture_model import build_tiny_model
@@ -32,10 +33,9 @@ def test_sample_frames_get_an_answer_for_every_segment(perceiver, name):
 
 def test_one_batched_call_gives_same_answers_as_single_parts(perceiver):
     frame, _ = load_sample_frame(SAMPLE_NAMES[0])
-    prepared = perceiver.preprocess(frame)
-    together = perceiver.model.predict(prepared.inputs)["full_part"]
-    rows = range(len(prepared.inputs))
-    alone = np.concatenate([perceiver.model.predict(prepared.inputs[i : i + 1])["full_part"] for i in rows])
+    inputs = perceiver.inputs(perceiver.preprocess(frame))
+    together = perceiver.model.predict(inputs)["full_part"]
+    alone = np.concatenate([perceiver.model.predict(inputs[i : i + 1])["full_part"] for i in range(len(inputs))])
     assert np.allclose(together, alone, atol=1e-5)
 
 
@@ -85,6 +85,6 @@ def test_mask_only_model_classifies_depthless_segments(tmp_path):
 def test_bad_frames_name_the_field(perceiver, mutate, objects, field):
     frame, _ = load_sample_frame(SAMPLE_NAMES[0])
     mutate(frame)
-    with pytest.raises(FrameError) as info:
+    with pytest.raises(FieldError) as info:
         perceiver.perceive(frame, objects=objects)
     assert info.value.field == field

@@ -31,7 +31,7 @@ def _start(model, *flags: str) -> tuple[subprocess.Popen, str]:
     """``part-serve`` on a free port, logging at info level, once it answers ready."""
     port = _free_port()
     env = {k: v for k, v in os.environ.items() if k != MULTIPROC_DIR_ENV} | {"PART_LOG_LEVEL": "info"}
-    cmd = [sys.executable, "-m", "service.cli", "--port", str(port), "--model", str(model), "--threads", "1", *flags]
+    cmd = [sys.executable, "-m", "service.api.cli", "--port", str(port), "--model", str(model), "--threads", "1", *flags]
     proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60
@@ -100,7 +100,7 @@ def test_serves_over_tcp_and_shuts_down_gracefully(server):
 
 
 def test_refuses_a_missing_model(tmp_path):
-    cmd = [sys.executable, "-m", "service.cli", "--model", str(tmp_path / "none.onnx")]
+    cmd = [sys.executable, "-m", "service.api.cli", "--model", str(tmp_path / "none.onnx")]
     result = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=60)
     assert result.returncode != 0 and "model file not found" in result.stderr
 

@@ -6,8 +6,6 @@ Bad input is a 4xx naming the field at fault; only genuine bugs are a 500 (the c
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
@@ -15,8 +13,8 @@ from pydantic import BaseModel, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from service.api.batching import BatcherClosedError
-from service.imaging import ImageError, ImageTooLargeError
-from service.pipeline import FrameError
+from service.errors import FieldError, OverloadedError
+from service.options import first_error
 
 
 class ErrorDetail(BaseModel):
@@ -28,37 +26,12 @@ class ErrorResponse(BaseModel):
     error: ErrorDetail
 
 
-class ApiError(Exception):
-    """An error response: HTTP ``status``, the ``field`` at fault and a ``message``."""
-
-    def __init__(self, status: int, field: str | None, message: str):
-        super().__init__(f"{status} {field}: {message}")
-        self.status = status
-        self.field = field
-        self.message = message
-
-
 def error_response(status: int, field: str | None, message: str, headers: dict | None = None) -> JSONResponse:
     return JSONResponse({"error": {"field": field, "message": message}}, status_code=status, headers=headers)
 
 
 def error_example(field: str | None, message: str) -> dict:
     return {"error": {"field": field, "message": message}}
-
-
-def validation_error_field(errors: Sequence[dict], prefix: str | None = None) -> tuple[str, str]:
-    """(dotted field path, message) of the first pydantic error; ``loc`` ``("body", "options", "top_k")``
-    becomes ``"options.top_k"``."""
-    first = errors[0]
-    loc = [str(p) for p in first.get("loc", ())]
-    if loc and loc[0] == "body":
-        loc = loc[1:]
-    if prefix:
-        loc = [prefix, *loc]
-    message = first.get("msg", "invalid value")
-    if len(errors) > 1:
-        message += f" (and {len(errors) - 1} more error(s))"
-    return ".".join(loc) or (prefix or "body"), message
 
 
 #: Documented error responses of the request-taking endpoints.
@@ -98,16 +71,9 @@ ERROR_RESPONSES: dict[int | str, dict] = {
 }
 
 
-async def _api_error(request: Request, exc: ApiError) -> JSONResponse:
-    return error_response(exc.status, exc.field, exc.message)
-
-
-async def _image_error(request: Request, exc: ImageError) -> JSONResponse:
-    return error_response(413 if isinstance(exc, ImageTooLargeError) else 422, exc.field, exc.message)
-
-
-async def _frame_error(request: Request, exc: FrameError) -> JSONResponse:
-    return error_response(422, exc.field, exc.message)
+async def _field_error(request: Request, exc: FieldError) -> JSONResponse:
+    headers = {"Retry-After": f"{max(1, round(exc.retry_after_s))}"} if isinstance(exc, OverloadedError) else None
+    return error_response(exc.status, exc.field, exc.message, headers=headers)
 
 
 async def _closed(request: Request, exc: BatcherClosedError) -> JSONResponse:
@@ -115,7 +81,7 @@ async def _closed(request: Request, exc: BatcherClosedError) -> JSONResponse:
 
 
 async def _validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-    field, message = validation_error_field(exc.errors())
+    field, message = first_error(exc.errors())
     # The Open Inference Protocol answers every bad request with 400.
     status = 400 if request.url.path.startswith("/v2/") else 422
     if exc.errors() and exc.errors()[0].get("type") == "json_invalid":
@@ -130,9 +96,7 @@ async def _http_error(request: Request, exc: StarletteHTTPException) -> JSONResp
 
 
 def install_error_handlers(app: FastAPI) -> None:
-    app.add_exception_handler(ApiError, _api_error)
-    app.add_exception_handler(ImageError, _image_error)
-    app.add_exception_handler(FrameError, _frame_error)
+    app.add_exception_handler(FieldError, _field_error)
     app.add_exception_handler(BatcherClosedError, _closed)
     app.add_exception_handler(RequestValidationError, _validation_error)
     app.add_exception_handler(StarletteHTTPException, _http_error)

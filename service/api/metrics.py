@@ -11,6 +11,8 @@ import os
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, generate_latest, multiprocess
 
+from service.results import PerceptionResponse
+
 #: The environment variable that switches prometheus-client to multiprocess mode (read at its import).
 MULTIPROC_DIR_ENV = "PROMETHEUS_MULTIPROC_DIR"
 
@@ -73,6 +75,23 @@ class Metrics:
             buckets=_LATENCY_BUCKETS,
             registry=self.registry,
         )
+
+        self.refused = Counter(
+            "part_requests_refused_total",
+            "Perceive requests refused by admission control: queue_full or timeout (waited past the deadline).",
+            ["reason"],
+            registry=self.registry,
+        )
+
+    def observe_refusal(self, reason: str) -> None:
+        self.refused.labels(reason=reason).inc()
+
+    def observe_response(self, response: PerceptionResponse, parts: int) -> None:
+        """A perceive answer: its stage timings (milliseconds in ``timings_ms``) and number of parts."""
+        for stage in ("decode", "preprocess", "queue", "model", "postprocess"):
+            if stage in response.timings_ms:
+                self.stage_latency.labels(stage=stage).observe(response.timings_ms[stage] / 1000)
+        self.parts_per_request.observe(parts)
 
     def observe_batch(self, rows: int, requests: int, seconds: float) -> None:
         self.batch_parts.observe(rows)

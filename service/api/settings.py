@@ -11,7 +11,10 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from service.imaging import MAX_PIXELS
+from service.pipeline import Limits
 
 ENV_PREFIX = "PART_"
 DEFAULT_MODEL = Path("models/part-perception.onnx")
@@ -39,7 +42,28 @@ class Settings(BaseModel):
         description="Longest wait for more requests to join a batch, milliseconds.",
     )
     max_body_mb: float = Field(default=20.0, gt=0, le=1024, description="Largest request body, megabytes.")
-    max_pixels: int = Field(default=4096 * 4096, ge=1, description="Largest image, pixels (width x height).")
+    max_pixels: int = Field(default=MAX_PIXELS, ge=1, description="Largest image, pixels (width x height).")
+    max_segments: int = Field(
+        default=Limits.max_segments, ge=1, le=65535, description="Most segments in one frame (more: 422)."
+    )
+    max_segments_per_object: int = Field(
+        default=Limits.max_segments_per_object, ge=1, le=65535, description="Most segments in one object (more: 422)."
+    )
+    max_in_flight: int = Field(
+        default=8, ge=1, le=4096, description="Perceive requests worked on at once by one worker."
+    )
+    max_queue: int = Field(
+        default=32,
+        ge=0,
+        le=65536,
+        description="Perceive requests waiting beyond those in flight; more are refused with 503 and Retry-After.",
+    )
+    request_timeout_ms: float = Field(
+        default=1000.0,
+        gt=0,
+        le=3_600_000,
+        description="Longest wait of a perceive request for a place, milliseconds; longer: 503 and Retry-After.",
+    )
     threads: int = Field(default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core).")
     preprocess_threads: int = Field(
         default=0, ge=0, le=256, description="Threads decoding and preprocessing frames (0 = one per core)."
@@ -49,9 +73,23 @@ class Settings(BaseModel):
         default=30.0, gt=0, description="Longest wait for in-flight requests on shutdown, seconds."
     )
 
+    @field_validator("log_level", mode="before")
+    @classmethod
+    def _lower_log_level(cls, value: object) -> object:
+        return value.lower() if isinstance(value, str) else value
+
     @property
     def max_body_bytes(self) -> int:
         return int(self.max_body_mb * 1024 * 1024)
+
+    @property
+    def limits(self) -> Limits:
+        """The per-frame work bounds of the pipeline."""
+        return Limits(
+            max_segments=self.max_segments,
+            max_segments_per_object=self.max_segments_per_object,
+            max_pixels=self.max_pixels,
+        )
 
     @property
     def preprocess_pool_size(self) -> int:
@@ -65,7 +103,7 @@ class Settings(BaseModel):
         for name in cls.model_fields:
             key = env_name(name)
             if key in environ:
-                values[name] = environ[key].lower() if name == "log_level" else environ[key]
+                values[name] = environ[key]
         values.update({k: v for k, v in overrides.items() if v is not None})
         try:
             return cls.model_validate(values)

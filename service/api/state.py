@@ -2,17 +2,24 @@
 
 from __future__ import annotations
 
+import asyncio
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any, TypeVar
 
+import numpy as np
 from fastapi import Request
 
+from service.admission import Admission
 from service.api.batching import MicroBatcher
-from service.api.errors import ApiError
 from service.api.metrics import Metrics
 from service.api.settings import Settings
+from service.errors import OverloadedError
 from service.model import PartModel
-from service.pipeline import Perceiver
+from service.pipeline import Perceiver, Prediction
+
+T = TypeVar("T")
 
 
 @dataclass
@@ -27,9 +34,24 @@ class ServiceState:
     _batcher: MicroBatcher | None = None
     _executor: ThreadPoolExecutor | None = None
 
+    def __post_init__(self) -> None:
+        settings = self.settings
+        self.admission = Admission(
+            settings.max_in_flight, settings.max_queue, settings.request_timeout_ms, self.metrics.observe_refusal
+        )
+
     def set_model(self, model: PartModel) -> None:
-        self.perceiver = Perceiver(model)
+        self.perceiver = Perceiver(model, limits=self.settings.limits, observe=self.metrics.observe_response)
         self.status = "ready"
+
+    async def offload(self, fn: Callable[..., T], *args: Any) -> T:
+        """Run ``fn(*args)`` in the decode/preprocess thread pool."""
+        return await asyncio.get_running_loop().run_in_executor(self.executor, fn, *args)
+
+    async def predict(self, inputs: np.ndarray) -> Prediction:
+        """One chunk of network inputs through the micro-batcher."""
+        batch = await self.batcher.submit(inputs)
+        return Prediction(batch.outputs, model_ms=batch.model_ms, queue_ms=batch.queue_ms)
 
     @property
     def executor(self) -> ThreadPoolExecutor:
@@ -61,7 +83,7 @@ class ServiceState:
         """The perceiver, or a 503 while the model loads (or when it failed to load)."""
         if self.perceiver is None:
             message = "the model is still loading" if self.status == "loading" else f"no model: {self.error}"
-            raise ApiError(503, None, message)
+            raise OverloadedError(message)
         return self.perceiver
 
     def close(self) -> None:
@@ -74,4 +96,10 @@ class ServiceState:
 
 
 def get_state(request: Request) -> ServiceState:
+    """The app's state, as a FastAPI dependency (``Depends(get_state)``; tests may override it)."""
     return request.app.state.service
+
+
+def get_perceiver(request: Request) -> Perceiver:
+    """The ready pipeline, as a FastAPI dependency: 503 while the model loads."""
+    return get_state(request).require_ready()

@@ -7,18 +7,16 @@ stage's time in ``timings_ms``.
 
 from __future__ import annotations
 
-import asyncio
 import time
 
-import numpy as np
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends, Request
 
 from service.api.descriptions import ModelDescription, describe_model
-from service.api.errors import ERROR_RESPONSES, ApiError, error_example
-from service.api.requests import PerceiveInput, parse_json, parse_multipart
-from service.api.state import ServiceState, get_state
-from service.imaging import decode_depth, decode_intensity, decode_segments
-from service.pipeline import Frame
+from service.api.errors import ERROR_RESPONSES, error_example
+from service.api.requests import parse_json, parse_multipart
+from service.api.state import ServiceState, get_perceiver, get_state
+from service.errors import FieldError
+from service.pipeline import EncodedFrame, Perceiver
 from service.results import PerceptionResponse
 
 router = APIRouter(prefix="/v1", tags=["v1"])
@@ -137,24 +135,7 @@ PERCEIVE_REQUEST_BODY = {
 _MAX_FORM_FIELDS = 8
 
 
-async def _decode(state: ServiceState, parsed: PerceiveInput) -> Frame:
-    """Decode the three images side by side in the thread pool (the first bad field in form order wins)."""
-    loop = asyncio.get_running_loop()
-    limit = state.settings.max_pixels
-    decoded = await asyncio.gather(
-        loop.run_in_executor(state.executor, decode_intensity, parsed.rgb, limit),
-        loop.run_in_executor(state.executor, decode_depth, parsed.depth, limit),
-        loop.run_in_executor(state.executor, decode_segments, parsed.segments, limit),
-        return_exceptions=True,
-    )
-    for result in decoded:
-        if isinstance(result, BaseException):
-            raise result
-    options = parsed.options
-    return Frame(*decoded, options.intrinsics(), options.depth_scale)
-
-
-async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
+async def _read_request(request: Request, state: ServiceState) -> EncodedFrame:
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media == "multipart/form-data":
         limit = state.settings.max_body_bytes
@@ -162,8 +143,10 @@ async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
             return await parse_multipart(form)
     if media == "application/json":
         body = await request.body()
-        return await asyncio.get_running_loop().run_in_executor(state.executor, parse_json, body)
-    raise ApiError(415, "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}")
+        return await state.offload(parse_json, body)
+    raise FieldError(
+        "content-type", f"must be multipart/form-data or application/json, got {media or 'none'!r}", status=415
+    )
 
 
 @router.post(
@@ -180,32 +163,37 @@ async def _read_request(request: Request, state: ServiceState) -> PerceiveInput:
         200: {"content": {"application/json": {"example": _PERCEPTION_EXAMPLE}}},
         **ERROR_RESPONSES,
         503: {
-            "description": "The model is not loaded yet.",
-            "content": {"application/json": {"example": error_example(None, "the model is still loading")}},
+            "description": (
+                "The model is not loaded yet, or the service is busy: the queue of waiting requests is full or "
+                "the request waited longer than the service's request timeout. Retry after `Retry-After` seconds."
+            ),
+            "headers": {
+                "Retry-After": {"description": "Seconds to wait before retrying.", "schema": {"type": "integer"}}
+            },
+            "content": {
+                "application/json": {
+                    "example": error_example(
+                        None, "the service is busy: 8 requests in flight and 32 waiting; retry later"
+                    )
+                }
+            },
         },
     },
 )
-async def perceive(request: Request) -> PerceptionResponse:
-    t0 = time.perf_counter()
-    state = get_state(request)
-    perceiver = state.require_ready()
-    parsed = await _read_request(request, state)
-    receive_ms = (time.perf_counter() - t0) * 1000
-    with state.batcher.announce():  # a batch about to run may wait for this request's parts
-        t1 = time.perf_counter()
-        frame = await _decode(state, parsed)
-        decode_ms = (time.perf_counter() - t1) * 1000
-        loop = asyncio.get_running_loop()
-        prepared = await loop.run_in_executor(state.executor, perceiver.preprocess, frame, parsed.options.objects)
-    batch = await state.batcher.submit(prepared.inputs)
-    if not all(np.isfinite(v).all() for v in batch.outputs.values()):
-        raise ApiError(422, "options", "the frame's values are outside the model's numeric range")
-    prepared.timings_ms.update(receive=receive_ms, decode=decode_ms, queue=batch.queue_ms, model=batch.model_ms)
-    response = perceiver.postprocess(prepared, batch.outputs, parsed.options.top_k)
-    response.timings_ms["total"] = (time.perf_counter() - t0) * 1000
-    for stage in ("decode", "preprocess", "queue", "model", "postprocess"):
-        state.metrics.stage_latency.labels(stage=stage).observe(response.timings_ms[stage] / 1000)
-    state.metrics.parts_per_request.observe(sum(len(parts) for _, parts in prepared.objects))
+async def perceive(
+    request: Request,
+    state: ServiceState = Depends(get_state),
+    perceiver: Perceiver = Depends(get_perceiver),
+) -> PerceptionResponse:
+    arrived = time.perf_counter()
+    async with state.admission.admit(arrived):
+        t0 = time.perf_counter()
+        encoded = await _read_request(request, state)
+        receive_ms = (time.perf_counter() - t0) * 1000
+        with state.batcher.announce():  # a batch about to run may wait for this request's parts
+            response = await perceiver.perceive_async(encoded, state.predict, state.offload)
+    response.timings_ms = {"receive": receive_ms, **response.timings_ms}
+    response.timings_ms["total"] = (time.perf_counter() - arrived) * 1000
     return response
 
 
@@ -244,6 +232,5 @@ async def perceive(request: Request) -> PerceptionResponse:
         503: {"description": "The model is not loaded yet."},
     },
 )
-async def model(request: Request) -> ModelDescription:
-    perceiver = get_state(request).require_ready()
+async def model(perceiver: Perceiver = Depends(get_perceiver)) -> ModelDescription:
     return describe_model(perceiver.model)

@@ -16,9 +16,10 @@ from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.api.descriptions import TensorMetadata, model_tensors
-from service.api.errors import ApiError, ErrorResponse, error_example
+from service.api.errors import ErrorResponse, error_example
 from service.api.state import get_state
 from service.crops import CROP_SIZE
+from service.errors import FieldError
 from service.model import INPUT_NAME, PartModel
 
 router = APIRouter(prefix="/v2", tags=["v2 (KServe Open Inference Protocol)"])
@@ -140,9 +141,9 @@ _INFER_RESPONSE_EXAMPLE = {
 def _model(request: Request, name: str) -> PartModel:
     model = get_state(request).model
     if model is None:
-        raise ApiError(503, None, "the model is still loading")
+        raise FieldError(None, "the model is still loading", status=503)
     if name != model.metadata.name:
-        raise ApiError(404, "name", f"unknown model {name!r}; this server serves {model.metadata.name!r}")
+        raise FieldError("name", f"unknown model {name!r}; this server serves {model.metadata.name!r}", status=404)
     return model
 
 
@@ -212,20 +213,22 @@ async def model_ready(request: Request, name: str) -> ModelReady:
 def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
     expected = [channels, CROP_SIZE, CROP_SIZE]
     if tensor.name != INPUT_NAME:
-        raise ApiError(400, "inputs.0.name", f"unknown input {tensor.name!r}; the model's input is {INPUT_NAME!r}")
+        raise FieldError(
+            "inputs.0.name", f"unknown input {tensor.name!r}; the model's input is {INPUT_NAME!r}", status=400
+        )
     if tensor.datatype != "FP32":
-        raise ApiError(400, "inputs.0.datatype", f"must be 'FP32', got {tensor.datatype!r}")
+        raise FieldError("inputs.0.datatype", f"must be 'FP32', got {tensor.datatype!r}", status=400)
     if len(tensor.shape) != 4 or tensor.shape[1:] != expected or tensor.shape[0] < 1:
-        raise ApiError(400, "inputs.0.shape", f"must be [N, {', '.join(map(str, expected))}] with N >= 1")
+        raise FieldError("inputs.0.shape", f"must be [N, {', '.join(map(str, expected))}] with N >= 1", status=400)
     if len(tensor.data) != math.prod(tensor.shape):
-        raise ApiError(
-            400,
+        raise FieldError(
             "inputs.0.data",
             f"has {len(tensor.data)} values, shape {tensor.shape} needs {math.prod(tensor.shape)}",
+            status=400,
         )
     values = np.asarray(tensor.data, dtype=np.float64)  # checked before the cast, which would overflow to inf
     if values.size and not np.abs(values).max() <= np.finfo(np.float32).max:
-        raise ApiError(400, "inputs.0.data", "values must be finite FP32 numbers")
+        raise FieldError("inputs.0.data", "values must be finite FP32 numbers", status=400)
     return values.astype(np.float32).reshape(tensor.shape)
 
 
@@ -261,15 +264,15 @@ async def infer(request: Request, name: str, body: InferRequest) -> InferRespons
     model = _model(request, name)
     meta = model.metadata
     if len(body.inputs) != 1:
-        raise ApiError(400, "inputs", f"the model takes exactly one input, got {len(body.inputs)}")
+        raise FieldError("inputs", f"the model takes exactly one input, got {len(body.inputs)}", status=400)
     wanted = [o.name for o in body.outputs] if body.outputs else list(meta.heads)
     for k, head in enumerate(wanted):
         if head not in meta.heads:
-            raise ApiError(400, f"outputs.{k}.name", f"unknown output {head!r}; the model has {meta.heads}")
+            raise FieldError(f"outputs.{k}.name", f"unknown output {head!r}; the model has {meta.heads}", status=400)
     inputs = _input_array(body.inputs[0], len(meta.channels))
     batch = await get_state(request).batcher.submit(inputs)
     if not all(np.isfinite(batch.outputs[h]).all() for h in wanted):
-        raise ApiError(400, "inputs.0.data", "the values are outside the model's numeric range")
+        raise FieldError("inputs.0.data", "the values are outside the model's numeric range", status=400)
     outputs = [
         InferOutputTensor(name=h, shape=list(batch.outputs[h].shape), data=batch.outputs[h].ravel().tolist())
         for h in wanted

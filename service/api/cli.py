@@ -1,23 +1,27 @@
 """``part-serve``: run the HTTP inference service with uvicorn, or write its OpenAPI document.
 
-Every flag has a ``PART_*`` environment variable (flags win). The resolved settings travel to the
-uvicorn worker processes as those variables, where :func:`service.api.app.create_app` reads them.
+The flags are made from the fields of :class:`service.api.settings.Settings` (one source for names,
+defaults, ranges and help): field ``max_batch`` is ``--max-batch`` and ``PART_MAX_BATCH`` (flags win).
+The resolved settings travel to the uvicorn worker processes as those variables, where
+:func:`service.api.app.create_app` reads them.
 """
 
 from __future__ import annotations
 
 import contextlib
+import inspect
 import os
 import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Annotated, get_args
 
 import typer
 
 from service.api.json_logging import log_config
 from service.api.metrics import MULTIPROC_DIR_ENV
-from service.api.settings import Settings, SettingsError
+from service.api.settings import Settings, SettingsError, env_name
 
 app = typer.Typer(
     name="part-serve",
@@ -27,45 +31,29 @@ app = typer.Typer(
 )
 
 
-@app.callback(invoke_without_command=True)
-def serve(
-    ctx: typer.Context,
-    host: str = typer.Option("127.0.0.1", envvar="PART_HOST", help="Interface to listen on."),
-    port: int = typer.Option(8000, envvar="PART_PORT", help="TCP port."),
-    model: Path = typer.Option(Path("models/part-perception.onnx"), envvar="PART_MODEL", help="ONNX model file."),
-    workers: int = typer.Option(1, envvar="PART_WORKERS", help="Worker processes."),
-    max_batch: int = typer.Option(64, envvar="PART_MAX_BATCH", help="Most parts in one batched model call."),
-    max_delay_ms: float = typer.Option(
-        1.0, envvar="PART_MAX_DELAY_MS", help="Longest wait for more requests to join a batch, ms."
-    ),
-    max_body_mb: float = typer.Option(20.0, envvar="PART_MAX_BODY_MB", help="Largest request body, MB."),
-    max_pixels: int = typer.Option(4096 * 4096, envvar="PART_MAX_PIXELS", help="Largest image, pixels."),
-    threads: int = typer.Option(0, envvar="PART_THREADS", help="onnxruntime intra-op threads (0 = per core)."),
-    log_level: str = typer.Option("info", envvar="PART_LOG_LEVEL", help="debug, info, warning, error."),
-    shutdown_timeout_s: float = typer.Option(
-        30.0, envvar="PART_SHUTDOWN_TIMEOUT_S", help="Longest wait for in-flight requests on shutdown, s."
-    ),
-) -> None:
+def _flag_type(annotation: object) -> type:
+    """The command-line type of a settings field (a ``Literal`` of strings is read as a string)."""
+    return str if get_args(annotation) and all(isinstance(a, str) for a in get_args(annotation)) else annotation
+
+
+def _settings_parameters() -> list[inspect.Parameter]:
+    """One keyword parameter per settings field: its type, its default, ``PART_*`` as its environment variable."""
+    params = []
+    for name, info in Settings.model_fields.items():
+        option = typer.Option(envvar=env_name(name), help=info.description, show_default=True)
+        annotation = Annotated[_flag_type(info.annotation), option]
+        params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info.default, annotation=annotation))
+    return params
+
+
+def serve(ctx: typer.Context, **values: object) -> None:
     """Serve the model (the default command)."""
     if ctx.invoked_subcommand is not None:
         return
     import uvicorn
 
     try:
-        settings = Settings.from_env(
-            {},
-            host=host,
-            port=port,
-            model=model,
-            workers=workers,
-            max_batch=max_batch,
-            max_delay_ms=max_delay_ms,
-            max_body_mb=max_body_mb,
-            max_pixels=max_pixels,
-            threads=threads,
-            log_level=log_level.lower(),
-            shutdown_timeout_s=shutdown_timeout_s,
-        )
+        settings = Settings.from_env({}, **values)
     except SettingsError as exc:
         raise typer.BadParameter(str(exc)) from None
     if not settings.model.is_file():
@@ -83,6 +71,13 @@ def serve(
             timeout_graceful_shutdown=int(settings.shutdown_timeout_s),
             proxy_headers=False,
         )
+
+
+serve.__signature__ = inspect.Signature(  # type: ignore[attr-defined]
+    [inspect.Parameter("ctx", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=typer.Context)]
+    + _settings_parameters()
+)
+app.callback(invoke_without_command=True)(serve)
 
 
 @contextlib.contextmanager

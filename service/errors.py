@@ -1,0 +1,41 @@
+"""The one error shape of the whole project: a ``field`` at fault and a ``message``.
+
+Every layer raises a :class:`FieldError` (or a subclass) for bad input: the image decoders, the
+request options, the pipeline, the HTTP layer (which adds a status) and the Python client (which
+carries the server's status). The HTTP layer answers ``{"error": {"field", "message"}}`` with
+:attr:`FieldError.status`.
+"""
+
+from __future__ import annotations
+
+
+class FieldError(ValueError):
+    """Bad input. ``field``: the request field at fault as a dotted path (``"depth"``, ``"options.fx"``),
+    None when not about one field. ``status``: the HTTP status it maps to (422 unless a subclass or the
+    caller says otherwise)."""
+
+    status: int = 422
+
+    def __init__(self, field: str | None, message: str, status: int | None = None):
+        super().__init__(f"{field}: {message}" if field else message)
+        self.field = field
+        self.message = message
+        if status is not None:
+            self.status = status
+
+
+class TooLargeError(FieldError):
+    """An input over a configured size limit (body, pixels): HTTP 413."""
+
+    status = 413
+
+
+class OverloadedError(FieldError):
+    """The service refuses work for now (queue full, deadline passed, shutting down): HTTP 503.
+    ``retry_after_s``: seconds after which a retry may succeed (the ``Retry-After`` header)."""
+
+    status = 503
+
+    def __init__(self, message: str, retry_after_s: float = 1.0):
+        super().__init__(None, message)
+        self.retry_after_s = retry_after_s
