@@ -18,12 +18,13 @@ from pathlib import Path
 
 from fastapi import FastAPI
 from fastapi.openapi.utils import get_openapi
+from fastapi_offline import FastAPIOffline
 
 from service.api.errors import install_error_handlers
 from service.api.json_logging import get_logger, log_config
 from service.api.middleware import RequestMiddleware
 from service.api.requests import PerceiveJSONRequest
-from service.api.routers import health, v1, v2
+from service.api.routers import health, page, v1, v2
 from service.api.settings import Settings
 from service.api.state import ServiceState
 from service.model import ModelError, PartModel
@@ -113,11 +114,13 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
         state.metrics.worker_exited()
         _log.info("shut down")
 
-    app = FastAPI(
+    app = FastAPIOffline(  # /docs and /redoc with the Swagger UI and ReDoc assets of fastapi-offline, no CDN
         title=TITLE,
         description=DESCRIPTION,
         version=v2.SERVER_VERSION,
         lifespan=lifespan,
+        static_url=page.DOCS_ASSETS_URL,
+        swagger_ui_parameters={"validatorUrl": None},  # no badge fetched from the public validator
     )
     app.state.service = state
     app.add_middleware(RequestMiddleware, metrics=state.metrics, max_body_bytes=settings.max_body_bytes)
@@ -125,6 +128,7 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     app.include_router(v1.router)
     app.include_router(v2.router)
     app.include_router(health.router)
+    page.install(app)
     app.openapi = _openapi(app)
     return app
 
