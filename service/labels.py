@@ -21,6 +21,12 @@ CLASS_PARTS: dict[str, tuple[str, ...]] = {
 #: The 8 object classes.
 CLASSES: tuple[str, ...] = tuple(CLASS_PARTS)
 
+#: The object answer for anything that is none of the 8 classes (distractors, tables). Not in
+#: ``CLASSES``: the 8-class lists and their order stay as models without the answer (1.2.0) expect.
+#: Data with unknown objects encodes it as class index ``len(CLASSES)`` and, for their parts, full-part
+#: index ``len(FULL_PARTS)`` (docs/conventions.md).
+UNKNOWN = "unknown"
+
 #: The 28 full parts, named ``<class>.<part>``.
 FULL_PARTS: tuple[str, ...] = tuple(f"{c}.{p}" for c, parts in CLASS_PARTS.items() for p in parts)
 

@@ -45,9 +45,12 @@ import numpy as np
 from service.camera import depth_to_metres
 from service.crops import CROP_SIZE, ObjectCrop, crop_object
 from service.labels import CLASS_INDEX, CLASSES, FULL_PARTS
-from training.kinect import KinectNoise, apply_noise
+from training.appearance import AppearanceConfig, randomise_appearance
+from training.kinect import STRUCTURED_LIGHT_FIELDS, KinectNoise, apply_noise
 from training.render import RenderedFrame, RenderTarget, SceneConfig, prepare, render, sample_scene
+from training.rooms import RoomConfig, RoomSample, make_room_scene, part_name
 from training.segmenter import SegmenterConfig, segment
+from training.shapes.distractors import KINDS, DistractorSpec
 
 FORMAT_VERSION = 1
 SPLITS: tuple[str, ...] = ("train", "val", "test")
@@ -57,6 +60,13 @@ PAPER_TEST_SCENES = 1_000
 VAL_FRACTION = 0.05
 TEST_INSTANCE_FRACTION = 0.2
 INSTANCES_PER_CLASS = 120
+#: Instances per distractor kind (tables included) in room scenes; split like the classes' (20% test).
+INSTANCES_PER_KIND = 60
+SCENES_KINDS: tuple[str, ...] = ("single", "room")
+#: Room scenes draw their instances from a sub-pool that changes every ``ROOM_BLOCK`` scenes (per class
+#: ``ROOM_POOL`` instances, per distractor kind as many), so a worker's target cache serves a block.
+ROOM_BLOCK = 20
+ROOM_POOL = 3
 _SPLIT_CODE = {"train": 0, "val": 1, "test": 2}
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 
@@ -86,6 +96,13 @@ class Settings:
     scene: SceneConfig = SceneConfig()
     noise: KinectNoise = KinectNoise()
     segmenter: SegmenterConfig = SegmenterConfig()
+    #: "single" (the paper's: one object alone on the floor) or "room" (``training.rooms``).
+    scenes_kind: str = "single"
+    room: RoomConfig = RoomConfig()
+    kinds: tuple[str, ...] = KINDS
+    instances_per_kind: int = INSTANCES_PER_KIND
+    #: Domain randomisation of the intensity image (``training.appearance``), off by default.
+    appearance: AppearanceConfig = AppearanceConfig()
 
     def __post_init__(self) -> None:
         unknown = set(self.classes) - set(CLASSES)
@@ -95,9 +112,23 @@ class Settings:
             raise ValueError(f"counts must give a non-negative count for each of {SPLITS}")
         if self.shard_size < 1 or self.scenes_per_instance < 1:
             raise ValueError("shard_size and scenes_per_instance must be >= 1")
+        if self.scenes_kind not in SCENES_KINDS:
+            raise ValueError(f"scenes_kind must be one of {SCENES_KINDS}, got {self.scenes_kind!r}")
+        if set(self.kinds) - set(KINDS):
+            raise ValueError(f"unknown distractor kinds {sorted(set(self.kinds) - set(KINDS))}; choose from {KINDS}")
 
     def to_json(self) -> dict:
-        return dataclasses.asdict(self)
+        """The settings as JSON; single-object settings leave the room fields out (same bytes as before rooms)."""
+        data = dataclasses.asdict(self)
+        if self.scenes_kind == "single":
+            for key in ("scenes_kind", "room", "kinds", "instances_per_kind"):
+                del data[key]
+        if not self.appearance.enabled:
+            del data["appearance"]
+        for key in STRUCTURED_LIGHT_FIELDS:  # the sensor extensions, left out at their defaults
+            if data["noise"][key] == getattr(KinectNoise(), key):
+                del data["noise"][key]
+        return data
 
     @classmethod
     def from_json(cls, data: dict) -> Settings:
@@ -114,6 +145,11 @@ class Settings:
             scene=SceneConfig(**tuples(data["scene"])),
             noise=KinectNoise(**tuples(data["noise"])),
             segmenter=SegmenterConfig(**tuples(data["segmenter"])),
+            scenes_kind=data.get("scenes_kind", "single"),
+            room=RoomConfig(**tuples(data.get("room", {}))),
+            kinds=tuple(data.get("kinds", KINDS)),
+            instances_per_kind=data.get("instances_per_kind", INSTANCES_PER_KIND),
+            appearance=AppearanceConfig(**tuples(data.get("appearance", {}))),
         )
 
 
@@ -127,19 +163,35 @@ def split_instances(settings: Settings) -> dict[str, list]:
     out: dict[str, list] = {s: [] for s in SPLITS}
     for class_name in settings.classes:
         specs = catalogue(class_name, settings.instances_per_class)
-        order = np.random.default_rng([settings.seed, CLASS_INDEX[class_name], 11]).permutation(len(specs))
-        n_test = max(1, round(TEST_INSTANCE_FRACTION * len(specs)))
-        n_val = max(1, round(VAL_FRACTION * (len(specs) - n_test)))
-        if len(specs) < n_test + n_val + 1:
-            raise ValueError(f"{class_name}: {len(specs)} instances are too few for a train/val/test split")
-        chosen = {
-            "test": order[:n_test],
-            "val": order[n_test : n_test + n_val],
-            "train": order[n_test + n_val :],
-        }
-        for split, idx in chosen.items():
-            out[split] += [specs[i] for i in sorted(idx)]
+        _split_into(out, class_name, specs, [settings.seed, CLASS_INDEX[class_name], 11])
     return out
+
+
+def split_distractors(settings: Settings) -> dict[str, list]:
+    """Distractor (and table) specs per split, disjoint, split per kind like the classes' instances."""
+    from training.shapes import distractors
+
+    out: dict[str, list] = {s: [] for s in SPLITS}
+    for kind in settings.kinds:
+        specs = distractors.catalogue(kind, settings.instances_per_kind)
+        _split_into(out, kind, specs, [settings.seed, 100 + KINDS.index(kind), 11])
+    return out
+
+
+def _split_into(out: dict[str, list], name: str, specs: list, seed: list[int]) -> None:
+    """Append ``specs`` to ``out``'s splits: 20% test, the rest 95/5 train/val, by a permutation from ``seed``."""
+    order = np.random.default_rng(seed).permutation(len(specs))
+    n_test = max(1, round(TEST_INSTANCE_FRACTION * len(specs)))
+    n_val = max(1, round(VAL_FRACTION * (len(specs) - n_test)))
+    if len(specs) < n_test + n_val + 1:
+        raise ValueError(f"{name}: {len(specs)} instances are too few for a train/val/test split")
+    chosen = {
+        "test": order[:n_test],
+        "val": order[n_test : n_test + n_val],
+        "train": order[n_test + n_val :],
+    }
+    for split, idx in chosen.items():
+        out[split] += [specs[i] for i in sorted(idx)]
 
 
 def scene_seed(seed: int, split: str, index: int, attempt: int = 0) -> int:
@@ -195,13 +247,13 @@ class TargetCache:
         self._items: OrderedDict[str, RenderTarget] = OrderedDict()
 
     def get(self, spec) -> RenderTarget:
-        from training.shapes import build
+        from training.shapes import build, distractors
 
         key = spec.instance_id
         if key in self._items:
             self._items.move_to_end(key)
             return self._items[key]
-        target = prepare(build(spec), key)
+        target = prepare(distractors.build(spec) if isinstance(spec, DistractorSpec) else build(spec), key)
         self._items[key] = target
         if len(self._items) > self.size:
             self._items.popitem(last=False)
@@ -216,6 +268,7 @@ def make_scene(
     segmenter: SegmenterConfig = SegmenterConfig(),
     with_crop: bool = True,
     max_attempts: int = 8,
+    appearance: AppearanceConfig = AppearanceConfig(),
 ) -> SceneSample:
     """Render, corrupt and crop one scene of ``target`` from ``seed``.
 
@@ -225,7 +278,11 @@ def make_scene(
     for attempt in range(max_attempts):
         used = seed if attempt == 0 else int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
         frame = render(target, sample_scene(target, used, scene_config))
-        noisy = apply_noise(frame.depth, used, noise, frame.cos_incidence)
+        if appearance.enabled:  # before the noise, whose dark dropout reads the randomised grey
+            rng = np.random.default_rng([used, 4])
+            grey, _ = randomise_appearance(frame.intensity, frame.part_index, rng, appearance, frame.depth)
+            frame = dataclasses.replace(frame, intensity=grey)
+        noisy = apply_noise(frame.depth, used, noise, frame.cos_incidence, frame.intensity)
         segments, labels = segment(frame.part_index, used, segmenter, valid_depth=noisy > 0)
         if labels:
             break
@@ -238,6 +295,102 @@ def make_scene(
         z = depth_to_metres(noisy)
         sample.crop = crop_object(frame.intensity, z, segments, ids, frame.intrinsics)
     return sample
+
+
+# --------------------------------------------------------------------------- room scenes
+
+
+def room_scene(
+    settings: Settings, split: str, index: int, instances: Sequence, distractors: Sequence, cache
+) -> RoomSample:
+    """Room scene ``index`` of ``split``: its instances come from the sub-pool of its block of
+    ``ROOM_BLOCK`` scenes (``ROOM_POOL`` per class and per kind, drawn from the split's instances)."""
+    block = index // ROOM_BLOCK
+    rng = np.random.default_rng([settings.seed, _SPLIT_CODE[split], block, 23])
+    pools: dict[str, list] = {}
+    for name, specs in [(c, [s for s in instances if s.class_name == c]) for c in settings.classes] + [
+        (k, [s for s in distractors if s.kind == k]) for k in settings.kinds
+    ]:
+        if not specs:
+            raise ValueError(f"no {split} instances of {name}")
+        pools[name] = [specs[i] for i in sorted(rng.choice(len(specs), min(ROOM_POOL, len(specs)), replace=False))]
+
+    def pick(r: np.random.Generator, name: str):
+        return pools[name][int(r.integers(len(pools[name])))]
+
+    return make_room_scene(
+        scene_seed(settings.seed, split, index),
+        pick,
+        pick,
+        cache.get,
+        settings.room,
+        settings.scene,
+        settings.noise,
+        settings.segmenter,
+        settings.classes,
+        settings.kinds,
+    )
+
+
+def write_room_frame(directory: Path, name: str, sample: RoomSample) -> None:
+    """Write a room scene in the plain layout: ``NAME.rgb.png``, ``.depth.png``, ``.segments.png``, ``.json``
+    (request options with ``objects``: the segment ids of each segmented object), ``.truth.json`` (``parts``
+    and ``objects``) and the per-pixel truth ``NAME.instances.png`` (uint16 object id, 0 = floor, walls,
+    background) and ``NAME.parts.png`` (uint8 full-part index + 1, 29 = unknown part, 0 = none)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    frame = sample.frame
+    intr = frame.intrinsics
+    cv2.imwrite(str(directory / f"{name}.rgb.png"), cv2.cvtColor(frame.intensity, cv2.COLOR_GRAY2BGR))
+    cv2.imwrite(str(directory / f"{name}.depth.png"), sample.noisy_depth)
+    cv2.imwrite(str(directory / f"{name}.segments.png"), sample.segments)
+    cv2.imwrite(str(directory / f"{name}.instances.png"), frame.instance.astype(np.uint16))
+    cv2.imwrite(str(directory / f"{name}.parts.png"), frame.part_index.astype(np.uint8))
+    groups = [sorted(o.labels) for o in sample.objects if o.labels]
+    options = {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy, "depth_scale": 1000, "objects": groups}
+    (directory / f"{name}.json").write_text(json.dumps(options))
+    parts = {k: v for o in sample.objects for k, v in o.labels.items()}
+    truth = {
+        "parts": {str(k): part_name(v) for k, v in sorted(parts.items())},
+        "objects": [o.truth() for o in sample.objects],
+    }
+    (directory / f"{name}.truth.json").write_text(json.dumps(truth, indent=1))
+
+
+def room_shard_arrays(samples: Sequence[RoomSample]) -> dict[str, np.ndarray]:
+    """Shard arrays of room scenes: one row per segmented object (the ``scene_*`` arrays, so a trainer
+    reads them as single-object shards) plus the ``object_*`` and ``part_class`` arrays (docs/conventions.md)."""
+    rows = [(i, s, o) for i, s in enumerate(samples) for o in s.objects if o.crop is not None]
+    unknown_class = len(CLASSES)
+    part_masks, part_scene, part_label, part_class, part_segment, part_pixels = [], [], [], [], [], []
+    for row, (_, _, o) in enumerate(rows):
+        for j, sid in enumerate(o.crop.segment_ids):
+            part_masks.append(o.crop.part_masks[j])
+            part_scene.append(row)
+            part_label.append(o.labels[int(sid)])
+            part_class.append(CLASS_INDEX.get(o.class_name, unknown_class))
+            part_segment.append(int(sid))
+            part_pixels.append(o.pixels[int(sid)])
+    empty = np.zeros((0, CROP_SIZE, CROP_SIZE), bool)
+    return {
+        "dense": np.stack([o.crop.dense for _, _, o in rows]).astype(np.float16),
+        "object_mask": np.stack([o.crop.object_mask for _, _, o in rows]),
+        "part_masks": np.stack(part_masks) if part_masks else empty,
+        "part_scene": np.asarray(part_scene, dtype=np.int32),
+        "part_label": np.asarray(part_label, dtype=np.int16),
+        "part_class": np.asarray(part_class, dtype=np.int16),
+        "part_segment_id": np.asarray(part_segment, dtype=np.int32),
+        "part_pixels": np.asarray(part_pixels, dtype=np.int32),
+        "scene_class": np.asarray([CLASS_INDEX.get(o.class_name, unknown_class) for _, _, o in rows], dtype=np.int16),
+        "scene_rotation": np.asarray([o.rotation_deg for _, _, o in rows], dtype=np.float32),
+        "scene_instance": np.asarray([o.instance_id for _, _, o in rows], dtype=str),
+        "scene_seed": np.asarray([s.seed for _, s, _ in rows], dtype=np.int64),
+        "object_scene": np.asarray([i for i, _, _ in rows], dtype=np.int32),
+        "object_id": np.asarray([o.object_id for _, _, o in rows], dtype=np.int16),
+        "object_visible_fraction": np.asarray([o.visible_fraction for _, _, o in rows], dtype=np.float32),
+        "object_cut": np.asarray([o.cut for _, _, o in rows], dtype=bool),
+        "object_kind": np.asarray([o.kind for _, _, o in rows], dtype=str),
+        "object_pose": np.asarray([o.pose for _, _, o in rows], dtype=str),
+    }
 
 
 # --------------------------------------------------------------------------- frames
@@ -320,13 +473,24 @@ _WORKER_CACHE: TargetCache | None = None
 def _worker_init() -> None:
     global _WORKER_CACHE
     cv2.setNumThreads(1)
-    _WORKER_CACHE = TargetCache()
+    _WORKER_CACHE = TargetCache(size=256)
 
 
 def generate_shard(out: Path, settings: Settings, split: str, k: int, specs: Sequence, frames: bool) -> int:
     """Generate and write shard ``k`` of ``split`` (``specs``: that shard's scene instances). Returns its scenes."""
     cache = _WORKER_CACHE or TargetCache()
     start = k * settings.shard_size
+    if settings.scenes_kind == "room":
+        instances, distractors = specs
+        count = min(settings.shard_size, settings.counts[split] - start)
+        rooms = []
+        for index in range(start, start + count):
+            sample = room_scene(settings, split, index, instances, distractors, cache)
+            if frames:
+                write_room_frame(out / "frames", f"{split}-{index:06d}", sample)
+            rooms.append(sample)
+        _write_npz(shard_path(out, split, k), room_shard_arrays(rooms))
+        return len(rooms)
     samples = []
     for offset, spec in enumerate(specs):
         index = start + offset
@@ -336,6 +500,7 @@ def generate_shard(out: Path, settings: Settings, split: str, k: int, specs: Seq
             settings.scene,
             settings.noise,
             settings.segmenter,
+            appearance=settings.appearance,
         )
         if frames:
             write_frame(out / "frames", f"{split}-{index:06d}", sample)
@@ -388,14 +553,22 @@ def generate(
     _check_settings(out, settings)
     (out / "shards").mkdir(parents=True, exist_ok=True)
     instances = split_instances(settings)
-    specs = {split: scene_instances(settings, split, instances[split]) for split in SPLITS}
-    tasks = []
+    room = settings.scenes_kind == "room"
+    if room:
+        distractors = split_distractors(settings)
+    else:
+        specs = {split: scene_instances(settings, split, instances[split]) for split in SPLITS}
+    tasks, total = [], 0
     for number, (split, k) in enumerate(all_shards(settings)):
         if number % n != i or shard_path(out, split, k).is_file():
             continue
-        chunk = specs[split][k * settings.shard_size : (k + 1) * settings.shard_size]
+        if room:
+            chunk = (instances[split], distractors[split])
+            total += min(settings.shard_size, settings.counts[split] - k * settings.shard_size)
+        else:
+            chunk = specs[split][k * settings.shard_size : (k + 1) * settings.shard_size]
+            total += len(chunk)
         tasks.append((out, settings, split, k, chunk, frames))
-    total = sum(len(t[4]) for t in tasks)
     bar = _progress(total, progress)
     if workers == 1 or len(tasks) <= 1:
         _worker_init()
@@ -436,6 +609,8 @@ def finalize(out: str | Path) -> dict:
     if missing:
         raise FileNotFoundError(f"{len(missing)} shard(s) missing, e.g. {missing[:3]}")
     instances = split_instances(settings)
+    if settings.scenes_kind == "room":
+        instances = {s: instances[s] + split_distractors(settings)[s] for s in SPLITS}
     manifest = {
         "version": FORMAT_VERSION,
         "seed": settings.seed,

@@ -9,6 +9,10 @@ object's own (canonical) frame, so one BVH per mesh serves every scene of that i
 and the light are turned by ``-yaw`` instead of the mesh. The camera frame is OpenCV (x right,
 y down, z forward). Rotation label: ``(yaw - (azimuth + 90)) mod 360`` degrees (docs/conventions.md).
 
+Room scenes (``render_room``): several posed objects (one BVH of all their meshes per scene), the floor
+and up to a few walls (analytic planes), truth per pixel (full part, object id) and each object's visible
+fraction; see ``training.rooms``.
+
 Speed: the ground plane is intersected analytically, mesh rays are cast only inside the projected
 bounding box of the mesh, shadow rays only where a shadow can fall.
 """
@@ -115,6 +119,21 @@ class Scene:
         return float((self.yaw_deg - (az + 90.0)) % 360.0)
 
 
+def _first_hits(bvh: rtcore_scene.EmbreeScene, offset: np.ndarray, origin: np.ndarray, directions: np.ndarray):
+    """(N,) int64 first face hit by each ray from ``origin`` (-1 = none); ``offset``: the BVH's vertex shift."""
+    origins = np.broadcast_to((origin - offset).astype(np.float32), directions.shape)
+    return np.asarray(bvh.run(np.ascontiguousarray(origins), directions.astype(np.float32)), np.int64)
+
+
+def _occluded(bvh: rtcore_scene.EmbreeScene, offset: np.ndarray, origins: np.ndarray, direction: np.ndarray):
+    """(N,) bool: whether rays from ``origins`` towards ``direction`` hit the BVH's mesh."""
+    if len(origins) == 0:
+        return np.zeros(0, dtype=bool)
+    dirs = np.ascontiguousarray(np.broadcast_to(direction.astype(np.float32), origins.shape))
+    hit = bvh.run((origins - offset).astype(np.float32), dirs, query="OCCLUDED")
+    return np.asarray(hit) != -1
+
+
 @dataclass
 class RenderTarget:
     """A mesh prepared for rendering: its BVH and per-face data, built once per instance."""
@@ -136,16 +155,11 @@ class RenderTarget:
 
     def first_hits(self, origin: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """(N,) int64 index of the first face each ray from ``origin`` hits, -1 = none (object frame)."""
-        origins = np.broadcast_to((origin - self.offset).astype(np.float32), directions.shape)
-        return np.asarray(self.scene.run(np.ascontiguousarray(origins), directions.astype(np.float32)), np.int64)
+        return _first_hits(self.scene, self.offset, origin, directions)
 
     def occluded(self, origins: np.ndarray, direction: np.ndarray) -> np.ndarray:
         """(N,) bool: whether rays from ``origins`` towards ``direction`` hit the mesh (object frame)."""
-        if len(origins) == 0:
-            return np.zeros(0, dtype=bool)
-        dirs = np.ascontiguousarray(np.broadcast_to(direction.astype(np.float32), origins.shape))
-        hit = self.scene.run((origins - self.offset).astype(np.float32), dirs, query="OCCLUDED")
-        return np.asarray(hit) != -1
+        return _occluded(self.scene, self.offset, origins, direction)
 
     @property
     def class_name(self) -> str:
@@ -158,8 +172,8 @@ def prepare(part_mesh: PartMeshLike, instance_id: str = "") -> RenderTarget:
     face_parts = np.asarray(part_mesh.face_parts)
     if face_parts.shape != (len(mesh.faces),):
         raise ValueError(f"face_parts has shape {face_parts.shape}, expected ({len(mesh.faces)},)")
-    if face_parts.min() < 0 or face_parts.max() >= len(FULL_PARTS):
-        raise ValueError("face_parts must index service.labels.FULL_PARTS")
+    if face_parts.min() < 0 or face_parts.max() > len(FULL_PARTS):  # len(FULL_PARTS): a distractor's unknown part
+        raise ValueError("face_parts must index service.labels.FULL_PARTS (or be len(FULL_PARTS), unknown)")
     bounds = np.asarray(mesh.bounds, dtype=np.float64)
     corners = np.array([[x, y, z] for x in bounds[:, 0] for y in bounds[:, 1] for z in bounds[:, 2]])
     centre = np.array([0.0, 0.0, 0.5 * (bounds[0, 2] + bounds[1, 2])])
@@ -268,12 +282,8 @@ def _pixel_box(points_cam: np.ndarray, intr: Intrinsics, width: int, height: int
 
 
 def _ground_shadow(target, ground_box, corner, cam, R, us, vs, depth_m, light) -> np.ndarray:
-    """Shadow mask of the ground pixels ``ground_box`` (a window of the image at ``corner`` = (u0, v0)).
-
-    Shadow rays go from every second pixel in both directions first; a pixel whose 3x3 neighbourhood of
-    such samples is all ground and all alike takes their value, the others (shadow edges, object
-    outlines) get their own ray. Exact up to shadow details thinner than two pixels.
-    """
+    """Shadow mask of the ground pixels ``ground_box`` (a window of the image at ``corner`` = (u0, v0))
+    cast by ``target``; exact up to shadow details thinner than two pixels (``_coarse_shadow``)."""
     u0, v0 = corner
 
     def cast(vv: np.ndarray, uu: np.ndarray) -> np.ndarray:
@@ -282,7 +292,17 @@ def _ground_shadow(target, ground_box, corner, cam, R, us, vs, depth_m, light) -
         points[:, 2] = _SHADOW_EPS
         return target.occluded(points, light)
 
-    known = ground_box[::2, ::2]
+    return _coarse_shadow(ground_box, cast)
+
+
+def _coarse_shadow(surface: np.ndarray, cast) -> np.ndarray:
+    """Shadow mask of the pixels ``surface`` (H, W bool) of a smooth background surface.
+
+    ``cast(vv, uu)`` -> bool shadow of those pixels, one ray each. Rays go from every second pixel in
+    both directions first; a pixel whose 3x3 neighbourhood of such samples is all surface and all alike
+    takes their value, the others (shadow edges, outlines) get their own ray.
+    """
+    known = surface[::2, ::2]
     coarse = np.zeros(known.shape, dtype=np.uint8)
     cv_, cu_ = np.nonzero(known)
     coarse[cv_, cu_] = cast(2 * cv_, 2 * cu_)
@@ -290,12 +310,12 @@ def _ground_shadow(target, ground_box, corner, cam, R, us, vs, depth_m, light) -
     certain = (cv2.erode(known.astype(np.uint8), kernel) > 0) & (
         (cv2.erode(coarse, kernel) > 0) | (cv2.dilate(coarse, kernel) == 0)
     )
-    h, w = ground_box.shape
+    h, w = surface.shape
     shadow = np.repeat(np.repeat(coarse > 0, 2, axis=0), 2, axis=1)[:h, :w]
-    exact = ground_box & ~np.repeat(np.repeat(certain, 2, axis=0), 2, axis=1)[:h, :w]
+    exact = surface & ~np.repeat(np.repeat(certain, 2, axis=0), 2, axis=1)[:h, :w]
     ev, eu = np.nonzero(exact)
     shadow[ev, eu] = cast(ev, eu)
-    return shadow & ground_box
+    return shadow & surface
 
 
 def render(target: RenderTarget | PartMeshLike, scene: Scene) -> RenderedFrame:
@@ -374,4 +394,264 @@ def render(target: RenderTarget | PartMeshLike, scene: Scene) -> RenderedFrame:
         class_name=target.class_name,
         instance_id=target.instance_id,
         scene=scene,
+    )
+
+
+# --------------------------------------------------------------------------- room scenes (several objects)
+
+
+@dataclass(frozen=True)
+class Placed:
+    """One object of a room scene: a prepared target posed in the world frame (metres, z up).
+
+    World point = ``rotation @ object point + translation``. ``object_id`` >= 1 is its value in the
+    instance image; ``albedo`` (len(FULL_PARTS) + 1,) in [0, 1] per full part (the last: unknown).
+    """
+
+    target: RenderTarget
+    rotation: np.ndarray
+    translation: np.ndarray
+    object_id: int
+    albedo: np.ndarray
+
+    def world_corners(self) -> np.ndarray:
+        """(8, 3) corners of the object's bounding box in the world frame, metres."""
+        return self.target.box_corners @ self.rotation.T + self.translation
+
+
+@dataclass(frozen=True)
+class Wall:
+    """A vertical wall plane ``normal . x = offset`` (world frame, metres); ``normal`` is horizontal and
+    points out of the room (away from the camera and the objects)."""
+
+    normal: tuple[float, float, float]
+    offset: float
+    albedo: float
+
+
+@dataclass(frozen=True)
+class RoomView:
+    """Camera, light and background of a room scene. Camera pose: 4x4 world-from-camera (OpenCV axes)."""
+
+    seed: int
+    camera_pose: np.ndarray
+    #: Unit vector towards the light, world frame.
+    light_direction: tuple[float, float, float]
+    light_strength: float
+    ambient: float
+    ground_albedo: float
+    background_intensity: float
+    intensity_noise: float
+    walls: tuple[Wall, ...] = ()
+    intrinsics: Intrinsics = field(default_factory=Intrinsics)
+    width: int = IMAGE_WIDTH
+    height: int = IMAGE_HEIGHT
+
+
+@dataclass
+class RoomFrame:
+    """A clean rendered room frame.
+
+    ``intensity`` (H, W) uint8, ``depth`` (H, W) uint16 mm (camera z, 0 = nothing), ``part_index`` (H, W)
+    int16 full-part index + 1 (``len(FULL_PARTS) + 1`` = a distractor's unknown part, 0 = floor, walls,
+    background), ``instance`` (H, W) int16 object id (0 = floor, walls, background), ``cos_incidence``
+    (H, W) float32. Per object id: ``visible_px`` (pixels it shows), ``unoccluded_px`` (pixels it would
+    show alone in an unbounded image: exact inside the image, the part beyond the border estimated on a
+    grid of ``stride`` pixels) and ``cut`` (whether some of it lies beyond the image border).
+    """
+
+    intensity: np.ndarray
+    depth: np.ndarray
+    part_index: np.ndarray
+    instance: np.ndarray
+    cos_incidence: np.ndarray
+    intrinsics: Intrinsics
+    camera_pose: np.ndarray
+    visible_px: dict[int, int]
+    unoccluded_px: dict[int, float]
+    cut: dict[int, bool]
+    view: RoomView
+
+    def visible_fraction(self, object_id: int) -> float:
+        """Visible pixels / pixels unoccluded and uncut, in [0, 1]."""
+        return float(self.visible_px[object_id] / self.unoccluded_px[object_id]) if self.visible_px[object_id] else 0.0
+
+
+#: Rays beyond the image border used to estimate an object's cut-off pixels, at most this many per object.
+_BEYOND_BORDER_RAYS = 20_000
+
+
+def _unbounded_box(points_cam: np.ndarray, intr: Intrinsics, width: int, height: int) -> tuple[int, int, int, int]:
+    """Pixel box (u0, v0, u1, v1) of camera-frame points, not clipped to the image but to three image sizes;
+    points behind the camera give that whole range."""
+    limits = (-width, -height, 2 * width, 2 * height)
+    if np.any(points_cam[:, 2] <= 1e-6):
+        return limits
+    u = intr.fx * points_cam[:, 0] / points_cam[:, 2] + intr.cx
+    v = intr.fy * points_cam[:, 1] / points_cam[:, 2] + intr.cy
+    u0, u1 = (int(np.clip(x, limits[0], limits[2])) for x in (np.floor(u.min()) - 2, np.ceil(u.max()) + 3))
+    v0, v1 = (int(np.clip(y, limits[1], limits[3])) for y in (np.floor(v.min()) - 2, np.ceil(v.max()) + 3))
+    return u0, v0, u1, v1
+
+
+def _directions(intr: Intrinsics, uu: np.ndarray, vv: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """(N, 3) float64 world directions (u', v', 1) rotated by ``R`` of pixels (uu, vv), any position."""
+    d = np.stack([(uu - intr.cx) / intr.fx, (vv - intr.cy) / intr.fy, np.ones(len(uu))], axis=1)
+    return d @ R.T
+
+
+def render_room(objects: list[Placed], view: RoomView) -> RoomFrame:
+    """Ray-cast a room: the floor z = 0 and ``view.walls`` (analytic planes) and ``objects`` (one BVH of all
+    their posed meshes, built per scene), Lambert shading with cast shadows on every surface."""
+    intr, w, h = view.intrinsics, view.width, view.height
+    pose = np.asarray(view.camera_pose, dtype=np.float64)
+    R, cam = pose[:3, :3], pose[:3, 3]
+    light = np.asarray(view.light_direction, dtype=np.float64)
+    us, vs, ray_len = _pixel_rays(intr, w, h)
+    d_world = [(R[i, 0] * us[None, :] + R[i, 1] * vs[:, None] + R[i, 2]).astype(np.float32) for i in range(3)]
+
+    # Background: the nearest of the floor and the walls (the camera is inside the room).
+    t_bg = np.full((h, w), np.inf, dtype=np.float32)
+    surface = np.zeros((h, w), dtype=np.int8)  # 0 floor, i + 1 wall i
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t_floor = np.where(d_world[2] < 0, np.float32(-cam[2]) / d_world[2], np.float32(np.inf))
+        t_bg = np.minimum(t_bg, t_floor)
+        for i, wall in enumerate(view.walls):
+            n = np.asarray(wall.normal, dtype=np.float32)
+            dn = n[0] * d_world[0] + n[1] * d_world[1] + n[2] * d_world[2]
+            t_wall = np.where(dn > 0, np.float32(wall.offset - n @ cam) / dn, np.float32(np.inf))
+            nearer = t_wall < t_bg
+            surface[nearer] = i + 1
+            t_bg = np.where(nearer, t_wall, t_bg)
+    background = t_bg <= MAX_CLEAN_DEPTH_M
+    # Outward normals of the background surfaces facing the camera: floor +z, wall -normal.
+    normals = np.array([[0.0, 0.0, 1.0]] + [[-c for c in wall.normal] for wall in view.walls])
+    albedos = np.array([view.ground_albedo] + [wall.albedo for wall in view.walls], dtype=np.float32)
+    n_bg = normals[surface]
+    cos_d = np.abs(sum(n_bg[..., i] * d_world[i] for i in range(3))) / ray_len
+    depth_m = np.where(background, t_bg, np.float32(0.0))
+    cos_inc = np.where(background, cos_d, np.float32(0.0)).astype(np.float32)
+    n_dot_l_bg = np.clip(normals @ light, 0.0, None).astype(np.float32)
+    radiance = np.full((h, w), view.background_intensity, dtype=np.float32)
+    lit_level = albedos * (view.ambient + view.light_strength * n_dot_l_bg)
+    radiance[background] = lit_level[surface[background]]
+
+    part_index = np.zeros((h, w), dtype=np.int16)
+    instance = np.zeros((h, w), dtype=np.int16)
+    visible, unoccluded, cut = {}, {}, {}
+    if objects:
+        vertices, faces, face_object, face_part, face_normal, offset = [], [], [], [], [], 0
+        for obj in objects:
+            mesh = obj.target.part_mesh.mesh
+            v = np.asarray(mesh.vertices) @ obj.rotation.T + obj.translation
+            vertices.append(v)
+            faces.append(np.asarray(mesh.faces) + offset)
+            offset += len(v)
+            face_object.append(np.full(len(mesh.faces), obj.object_id, dtype=np.int16))
+            face_part.append(np.asarray(obj.target.part_mesh.face_parts, dtype=np.int64))
+            face_normal.append(obj.target.face_normals @ obj.rotation.T)
+        world_v = np.concatenate(vertices)
+        world_f = np.concatenate(faces)
+        face_object = np.concatenate(face_object)
+        face_part = np.concatenate(face_part)
+        face_normal = np.concatenate(face_normal)
+        face_origin = world_v[world_f[:, 0]]
+        face_albedo = np.concatenate(
+            [np.asarray(o.albedo, dtype=np.float64)[np.asarray(o.target.part_mesh.face_parts)] for o in objects]
+        )
+        bvh = rtcore_scene.EmbreeScene()
+        TriangleMesh(scene=bvh, vertices=(world_v - cam).astype(np.float32), indices=world_f.astype(np.int32))
+
+        boxes = {o.object_id: _pixel_box((o.world_corners() - cam) @ R, intr, w, h) for o in objects}
+        wanted = np.zeros((h, w), dtype=bool)
+        for u0, v0, u1, v1 in boxes.values():
+            wanted[v0:v1, u0:u1] = True
+        vv, uu = np.nonzero(wanted)
+        d = np.stack([us[uu], vs[vv], np.ones(len(uu), np.float32)], axis=1).astype(np.float64) @ R.T
+        prim = _first_hits(bvh, cam, cam, d)
+        hit = prim >= 0
+        vv, uu, d, f = vv[hit], uu[hit], d[hit], prim[hit]
+        n = face_normal[f]
+        n_dot_d = np.einsum("ij,ij->i", n, d)
+        t_hit = np.einsum("ij,ij->i", n, face_origin[f] - cam) / n_dot_d
+        keep = (t_hit > 0) & ~(t_hit > t_bg[vv, uu])
+        vv, uu, d, f, n, n_dot_d, t_hit = (a[keep] for a in (vv, uu, d, f, n, n_dot_d, t_hit))
+        n = np.where((n_dot_d > 0)[:, None], -n, n)  # shading normals face the camera
+        background[vv, uu] = False
+        depth_m[vv, uu] = t_hit
+        cos_inc[vv, uu] = np.abs(n_dot_d) / np.linalg.norm(d, axis=1)
+        n_dot_l = np.clip(n @ light, 0.0, None)
+        lit = n_dot_l > 0
+        points = cam + d[lit] * t_hit[lit, None] + n[lit] * _SHADOW_EPS
+        n_dot_l[np.flatnonzero(lit)[_occluded(bvh, cam, points, light)]] = 0.0
+        radiance[vv, uu] = face_albedo[f] * (view.ambient + view.light_strength * n_dot_l)
+        part_index[vv, uu] = face_part[f] + 1
+        instance[vv, uu] = face_object[f]
+
+        # Cast shadows on the floor and the walls, inside the image boxes of the objects' shadow volumes
+        # (box corners and their projections along the light onto the floor).
+        if light[2] > 0:
+            in_shadow_box = np.zeros((h, w), dtype=bool)
+            for o in objects:
+                corners = o.world_corners()
+                footprint = corners - np.outer(corners[:, 2] / light[2], light)
+                u0, v0, u1, v1 = _pixel_box((np.vstack([corners, footprint]) - cam) @ R, intr, w, h)
+                in_shadow_box[v0:v1, u0:u1] = True
+            lit_bg = background & in_shadow_box & (n_dot_l_bg[surface] > 0)
+            for k in range(len(normals)):  # per surface, so the coarse samples never mix two planes
+                mask = lit_bg & (surface == k)
+                if not mask.any():
+                    continue
+
+                def cast(sv: np.ndarray, su: np.ndarray, k: int = k) -> np.ndarray:
+                    dirs = np.stack([us[su], vs[sv], np.ones(len(su), np.float32)], axis=1).astype(np.float64) @ R.T
+                    pts = cam + dirs * depth_m[sv, su, None] + normals[k] * _SHADOW_EPS
+                    return _occluded(bvh, cam, pts, light)
+
+                shadow = _coarse_shadow(mask, cast)
+                radiance[shadow] = albedos[k] * view.ambient
+
+        # Visible fraction: pixels each object would show alone. Inside the image only pixels where another
+        # object is in front can hide it; beyond the border a grid of rays estimates the cut-off part.
+        for o in objects:
+            k = o.object_id
+            target, rot = o.target, o.rotation
+            origin = rot.T @ (cam - o.translation)
+            u0, v0, u1, v1 = boxes[k]
+            window = instance[v0:v1, u0:u1]
+            hv, hu = np.nonzero((window > 0) & (window != k))
+            hidden = 0
+            if len(hv):
+                dirs = _directions(intr, hu + u0, hv + v0, R) @ rot
+                hidden = int((target.first_hits(origin, dirs) >= 0).sum())
+            beyond = 0.0
+            bu0, bv0, bu1, bv1 = _unbounded_box((o.world_corners() - cam) @ R, intr, w, h)
+            outside_area = (bu1 - bu0) * (bv1 - bv0) - max(u1 - u0, 0) * max(v1 - v0, 0)
+            if outside_area > 0:
+                stride = max(2, math.ceil(math.sqrt(outside_area / _BEYOND_BORDER_RAYS)))
+                gu, gv = np.meshgrid(np.arange(bu0, bu1, stride), np.arange(bv0, bv1, stride))
+                outside = (gu < 0) | (gu >= w) | (gv < 0) | (gv >= h)
+                gu, gv = gu[outside].astype(np.float64), gv[outside].astype(np.float64)
+                if len(gu):
+                    beyond = float((target.first_hits(origin, _directions(intr, gu, gv, R) @ rot) >= 0).sum())
+                    beyond *= stride * stride
+            shown = int((window == k).sum())
+            visible[k], unoccluded[k], cut[k] = shown, shown + hidden + beyond, beyond > 0
+
+    rng = np.random.default_rng([view.seed, 1])
+    grey = radiance * np.float32(255.0) + standard_normal(rng, (h, w)) * np.float32(view.intensity_noise)
+    intensity = np.clip(np.rint(grey), 0, 255).astype(np.uint8)
+    depth_mm = np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+    return RoomFrame(
+        intensity=intensity,
+        depth=depth_mm,
+        part_index=part_index,
+        instance=instance,
+        cos_incidence=cos_inc,
+        intrinsics=intr,
+        camera_pose=pose,
+        visible_px=visible,
+        unoccluded_px=unoccluded,
+        cut=cut,
+        view=view,
     )
