@@ -7,19 +7,21 @@ MODEL   ?= models/part-perception.onnx
 # The machine keeps a CPU build of torch on disk; point pip at it when present.
 PIP_FLAGS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,)
 BIN := $(VENV)/bin
+# One install into the venv at a time: `make serve` and `make test` started together (two shells) take turns
+# on this lock instead of running two pips over the same site-packages.
+LOCKED := flock $(abspath $(VENV)).lock
 
 .PHONY: serve test lint format openapi model clean
 
 $(BIN)/pip:
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet --upgrade pip
+	$(LOCKED) sh -c 'test -x $(BIN)/pip || { $(PYTHON) -m venv $(VENV) && $(BIN)/pip install --quiet --upgrade pip; }'
 
 $(VENV)/.runtime: pyproject.toml | $(BIN)/pip
-	$(BIN)/pip install --quiet $(PIP_FLAGS) -e .
+	$(LOCKED) $(BIN)/pip install --quiet $(PIP_FLAGS) -e .
 	touch $@
 
 $(VENV)/.dev: pyproject.toml | $(BIN)/pip
-	$(BIN)/pip install --quiet $(PIP_FLAGS) -e '.[train,test]'
+	$(LOCKED) $(BIN)/pip install --quiet $(PIP_FLAGS) -e '.[train,test]'
 	touch $@ $(VENV)/.runtime
 
 ## Start the service on the shipped model at http://$(HOST):$(PORT)
