@@ -212,10 +212,10 @@ def _error_record(name: str, exc: Exception) -> dict[str, Any]:
     return {"frame": name, "error": error}
 
 
-def _visualize(request: FrameRequest, response: PerceptionResponse, folder: Path) -> None:
+def _visualize(files: FrameFiles, request: FrameRequest, response: PerceptionResponse, folder: Path) -> None:
     intensity = decode_intensity(request.rgb, MAX_PIXELS)
     segments = decode_segments(request.segments, MAX_PIXELS)
-    write_overlay(folder / f"{request.name}.png", intensity, segments, response)
+    write_overlay(folder / f"{request.name}.png", intensity, segments, response, load_truth(files))
 
 
 async def _process(
@@ -229,7 +229,7 @@ async def _process(
         return _error_record(files.name, exc), False
     if visualize is not None:
         try:
-            await asyncio.to_thread(_visualize, request, response, visualize)
+            await asyncio.to_thread(_visualize, files, request, response, visualize)
         except (FieldError, OSError, ValueError) as exc:
             console.print(f"[yellow]overlay of {files.name} not written: {exc}")
     return {"frame": files.name, **response.model_dump(mode="json")}, True

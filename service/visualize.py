@@ -9,6 +9,7 @@ with their status. A banner at the top names the object class and rotation of ea
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -20,6 +21,10 @@ _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _UNCLASSIFIED_BGR = (128, 128, 128)
 _ALPHA = 0.45
 _GOLDEN = 0.6180339887
+_RIGHT_BGR = (60, 180, 40)
+_WRONG_BGR = (40, 40, 220)
+_ARROW_BGR = (0, 212, 255)
+_LEGEND_WIDTH = 220  # pixels at scale 1 (a 480-pixel-high frame)
 
 
 def label_colour(label: str | None) -> tuple[int, int, int]:
@@ -63,15 +68,64 @@ def _put_text(image: np.ndarray, text: str, u: int, v: int, scale: float, centre
     np.copyto(image, (image * (1 - alpha) + 255 * alpha).astype(np.uint8), where=glyphs[:, :, None] > 0)
 
 
-def render_overlay(intensity: np.ndarray, segments: np.ndarray, response: PerceptionResponse) -> np.ndarray:
-    """The overlay (H, W, 3) uint8 BGR of ``response`` on the grey ``intensity`` (H, W) uint8 image, with
-    ``segments`` (H, W) the request's segment ids."""
+def _mark(image: np.ndarray, u: int, v: int, right: bool, scale: float) -> None:
+    """A right (green tick) or wrong (red cross) mark centred on (u, v), on a white disc."""
+    r = max(5, int(round(8 * scale)))
+    u = int(np.clip(u, r, image.shape[1] - r - 1))
+    v = int(np.clip(v, r, image.shape[0] - r - 1))
+    cv2.circle(image, (u, v), r, (255, 255, 255), -1, cv2.LINE_AA)
+    t = max(1, r // 3)
+    if right:
+        points = np.array([[u - r * 0.55, v], [u - r * 0.15, v + r * 0.45], [u + r * 0.6, v - r * 0.45]], np.int32)
+        cv2.polylines(image, [points], False, _RIGHT_BGR, t, cv2.LINE_AA)
+    else:
+        d = int(r * 0.5)
+        cv2.line(image, (u - d, v - d), (u + d, v + d), _WRONG_BGR, t, cv2.LINE_AA)
+        cv2.line(image, (u - d, v + d), (u + d, v - d), _WRONG_BGR, t, cv2.LINE_AA)
+
+
+def _rotation_arrow(image: np.ndarray, mask: np.ndarray, degrees: float, scale: float) -> None:
+    """The rotation as an arrow from the centre of an ellipse on the floor under the object's box."""
+    vs, us = np.nonzero(mask)
+    u0, u1, v1 = int(us.min()), int(us.max()), int(vs.max())
+    radius = max(18 * scale, (u1 - u0) * 0.35)
+    centre = np.array([(u0 + u1) / 2, v1 - 4 * scale])
+    a = np.deg2rad(degrees)
+    tip = centre + radius * np.array([np.cos(a), -0.35 * np.sin(a)])  # up in the image = away from the camera
+    c = tuple(int(round(x)) for x in centre)
+    cv2.ellipse(image, c, (int(radius), int(radius * 0.35)), 0, 0, 360, (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.arrowedLine(
+        image, c, tuple(int(round(x)) for x in tip), _ARROW_BGR, max(2, int(2 * scale)), cv2.LINE_AA, tipLength=0.3
+    )
+
+
+def _legend(height: int, entries: list[tuple[str, tuple[int, int, int]]], scale: float) -> np.ndarray:
+    """The legend panel (height, width, 3): a swatch and the label of each part colour."""
+    panel = np.full((height, int(_LEGEND_WIDTH * scale), 3), 40, np.uint8)
+    step = int(22 * scale)
+    _put_text(panel, "parts", int(8 * scale), step, scale, False)
+    for k, (text, colour) in enumerate(entries):
+        v = (k + 2) * step
+        if v > height - 4:
+            break
+        cv2.rectangle(panel, (int(8 * scale), v - int(12 * scale)), (int(22 * scale), v + int(2 * scale)), colour, -1)
+        _put_text(panel, text, int(30 * scale), v, scale, False)
+    return panel
+
+
+def render_overlay(
+    intensity: np.ndarray, segments: np.ndarray, response: PerceptionResponse, truth: dict[str, Any] | None = None
+) -> np.ndarray:
+    """The overlay (H, W + legend, 3) uint8 BGR of ``response`` on the grey ``intensity`` (H, W) uint8 image,
+    with ``segments`` (H, W) the request's segment ids, the legend panel on the right; ``truth`` (the frame's
+    ``NAME.truth.json``, optional) adds the right/wrong marks."""
     if intensity.shape != segments.shape:
         raise ValueError(f"intensity {intensity.shape} and segments {segments.shape} differ in size")
     base = cv2.cvtColor(intensity.astype(np.uint8), cv2.COLOR_GRAY2BGR)
     tint = base.copy()
     scale = max(0.4, min(intensity.shape) / 960)
-    labels = []
+    truth_parts = {int(k): v for k, v in (truth or {}).get("parts", {}).items()}
+    labels, legend = [], {}
     for obj in response.objects:
         for part in obj.parts:
             mask = segments == part.segment_id
@@ -79,25 +133,47 @@ def render_overlay(intensity: np.ndarray, segments: np.ndarray, response: Percep
                 continue
             colour = label_colour(part.label)
             tint[mask] = colour
+            legend[part.label or f"({part.status})"] = colour
             text = f"{part.label} {part.probability:.2f}" if part.label else part.status
-            labels.append((mask, text))
+            right = (
+                part.label == truth_parts[part.segment_id] if part.label and part.segment_id in truth_parts else None
+            )
+            labels.append((mask, text, right))
     image = cv2.addWeighted(tint, _ALPHA, base, 1 - _ALPHA, 0)
-    for mask, _ in labels:  # white borders keep neighbouring segments apart even when their labels agree
+    for mask, _, _ in labels:  # white borders keep neighbouring segments apart even when their labels agree
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(image, contours, -1, (255, 255, 255), 1, cv2.LINE_AA)
-    for mask, text in labels:
-        _put_text(image, text, *_anchor(mask), scale)
+    for obj in response.objects:
+        mask = np.isin(segments, obj.segment_ids)
+        if obj.rotation is not None and mask.any():
+            _rotation_arrow(image, mask, obj.rotation.degrees, scale)
+    for mask, text, right in labels:
+        u, v = _anchor(mask)
+        _put_text(image, text, u, v, scale)
+        if right is not None:
+            (w, _), _ = cv2.getTextSize(text, _FONT, scale, 1)
+            _mark(image, u + w // 2 + int(12 * scale), v, right, scale)
     for k, obj in enumerate(response.objects):
         cls = f"{obj.object_class.label} {obj.object_class.probability:.2f}" if obj.object_class else "unclassified"
         rot = f", rotation {obj.rotation.degrees:.0f} deg" if obj.rotation else ""
-        _put_text(image, f"object {k + 1}: {cls}{rot}", 6, int((k + 1) * 26 * scale / 0.5), scale * 1.1, False)
-    return image
+        text, v = f"object {k + 1}: {cls}{rot}", int((k + 1) * 26 * scale / 0.5)
+        _put_text(image, text, 6, v, scale * 1.1, False)
+        if truth is not None and obj.object_class is not None:
+            (w, h), _ = cv2.getTextSize(text, _FONT, scale * 1.1, 1)
+            _mark(image, 6 + w + int(14 * scale), v - h // 2, obj.object_class.label == truth["class"], scale)
+    return np.hstack([image, _legend(image.shape[0], sorted(legend.items()), scale)])
 
 
-def write_overlay(path: str | Path, intensity: np.ndarray, segments: np.ndarray, response: PerceptionResponse) -> Path:
+def write_overlay(
+    path: str | Path,
+    intensity: np.ndarray,
+    segments: np.ndarray,
+    response: PerceptionResponse,
+    truth: dict[str, Any] | None = None,
+) -> Path:
     """Render :func:`render_overlay` and write it as PNG to ``path`` (folders created); returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(path), render_overlay(intensity, segments, response)):
+    if not cv2.imwrite(str(path), render_overlay(intensity, segments, response, truth)):
         raise OSError(f"cannot write overlay {path}")
     return path

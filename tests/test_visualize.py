@@ -58,7 +58,8 @@ def test_label_colours_are_stable_and_tell_parts_apart():
 def test_overlay_tints_segments_outlines_them_and_labels_them():
     intensity, segments, response = _scene()
     image = render_overlay(intensity, segments, response)
-    assert image.shape == (200, 300, 3) and image.dtype == np.uint8
+    assert image.shape[:2] == (200, 300 + 88) and image.dtype == np.uint8  # the legend panel on the right
+    image = image[:, :300]
 
     background = image[100, 10]
     assert tuple(background) == (90, 90, 90)  # untouched away from segments and text
@@ -75,6 +76,50 @@ def test_overlay_tints_segments_outlines_them_and_labels_them():
     cv2.circle(hole.view(np.uint8), (200, 80), 25, 1, thickness=-1)
     assert white[ring].any() and not white[hole & ~ring].any()
     assert white[:30, :150].any()  # the banner with the object class
+
+
+def test_legend_lists_the_part_colours():
+    intensity, segments, response = _scene()
+    legend = render_overlay(intensity, segments, response)[:, 300:]
+    for label in ("chair.back", "chair.seat", None):  # None: the unclassified sliver, grey
+        colour = np.array(label_colour(label))
+        assert np.all(legend == colour, axis=2).sum() >= 25, label  # a swatch of that colour
+    assert not np.all(legend == np.array(label_colour("chair.leg")), axis=2).any()  # only the labels present
+
+
+def _marks(image: np.ndarray) -> tuple[int, int]:
+    """Pixels of the right (green) and wrong (red) mark colours."""
+    green = np.all(np.abs(image.astype(int) - (60, 180, 40)) < 30, axis=2).sum()
+    red = np.all(np.abs(image.astype(int) - (40, 40, 220)) < 30, axis=2).sum()
+    return int(green), int(red)
+
+
+def test_truth_marks_parts_and_object_right_or_wrong():
+    intensity, segments, response = _scene()
+    assert _marks(render_overlay(intensity, segments, response)[:, :300]) == (0, 0)  # no truth, no marks
+    truth = {"class": "chair", "parts": {"1": "chair.seat", "2": "chair.leg", "3": "chair.leg"}}
+    green, red = _marks(render_overlay(intensity, segments, response, truth)[:, :300])
+    assert green > 0 and red > 0  # seat and class right, back wrong (the sliver is unclassified: no mark)
+    wrong_class = {"class": "table", "parts": {"1": "chair.back", "2": "chair.leg"}}
+    green, red_all = _marks(render_overlay(intensity, segments, response, wrong_class)[:, :300])
+    assert green == 0 and red_all > red
+
+
+def test_rotation_arrow_points_along_the_rotation():
+    intensity, segments, response = _scene()
+    one = (segments == 1).astype(np.int32)  # the seat alone: box u 40-99, v 120-179
+    obj = response.objects[0]
+    tips = {}
+    for degrees in (0.0, 180.0):
+        answer = response.model_copy(deep=True)
+        answer.objects[0] = obj.model_copy(update={"segment_ids": [1], "parts": obj.parts[:1]})
+        answer.objects[0].rotation.degrees = degrees
+        image = render_overlay(intensity, one, answer)[:, :300]
+        arrow = np.all(np.abs(image.astype(int) - (0, 212, 255)) < 40, axis=2)
+        vs, us = np.nonzero(arrow)
+        assert us.size > 10
+        tips[degrees] = us.mean()
+    assert tips[0.0] > 70 > tips[180.0]  # 0 deg points to the image right, 180 to the left of the centre u 69.5
 
 
 def test_overlay_refuses_mismatched_images():
