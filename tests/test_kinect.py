@@ -82,3 +82,52 @@ def test_noise_is_seeded_and_can_be_off():
     assert np.array_equal(apply_noise(depth, seed=5, noise=KinectNoise(enabled=False)), depth)
     with pytest.raises(ValueError):
         apply_noise(depth[None], seed=0)
+
+
+def test_structured_light_extensions_are_off_by_default():
+    from training.kinect import STRUCTURED_LIGHT_FIELDS, structured_light
+
+    depth = np.full((60, 80), 1500, np.uint16)
+    depth[20:40, 30:50] = 900
+    grey = np.full(depth.shape, 10, np.uint8)
+    plain = apply_noise(depth, 4, KinectNoise(), intensity=grey)  # no dark dropout without it switched on
+    assert np.array_equal(plain, apply_noise(depth, 4, KinectNoise()))
+    sl = structured_light()
+    assert all(getattr(sl, f) != getattr(KinectNoise(), f) for f in STRUCTURED_LIGHT_FIELDS if f != "dark_grey")
+
+
+def test_registration_leaves_a_narrower_band_right_of_near_objects():
+    from dataclasses import replace
+
+    from training.kinect import structured_light
+
+    z = np.full((40, 400), 2.0)
+    z[:, 200:300] = 1.0
+    depth = np.rint(z * 1000).astype(np.uint16)
+    only_shadows = replace(
+        structured_light(), axial_noise=False, quantise=False, lateral_sigma_px=0.0, dark_dropout=0.0, edge_mixing=0.0
+    )
+    out = apply_noise(depth, 0, only_shadows)
+    left = np.count_nonzero(out[0, :200] == 0)
+    right = np.count_nonzero(out[0, 300:] == 0)
+    assert left == pytest.approx(525 * 0.05 * 0.5, abs=1.5)  # projector 5 cm from the delivered view
+    assert right == pytest.approx(525 * 0.025 * 0.5, abs=1.5)  # IR camera 2.5 cm the other way
+
+
+def test_dark_surfaces_drop_out_and_correlated_noise_is_smooth():
+    from dataclasses import replace
+
+    from training.kinect import structured_light
+
+    depth = np.full((200, 200), 1500, np.uint16)
+    grey = np.zeros(depth.shape, np.uint8)
+    grey[:, 100:] = 200
+    out = apply_noise(depth, 1, replace(structured_light(), dark_dropout=0.5, quantise=False), intensity=grey)
+    assert np.mean(out[:, :100] == 0) == pytest.approx(0.5, abs=0.05) and np.mean(out[:, 105:] == 0) == 0
+    correlated = replace(
+        structured_light(), quantise=False, lateral_sigma_px=0.0, dark_dropout=0.0, correlated_fraction=1.0
+    )
+    a = apply_noise(depth, 2, correlated).astype(np.float64)
+    independent = apply_noise(depth, 2, replace(correlated, correlated_fraction=0.0)).astype(np.float64)
+    neighbour_corr = lambda x: np.corrcoef(x[:, :-1].ravel(), x[:, 1:].ravel())[0, 1]  # noqa: E731
+    assert neighbour_corr(a) > 0.8 > 0.2 > neighbour_corr(independent)

@@ -14,6 +14,24 @@ Steps, in order (each one can be switched off in :class:`KinectNoise`):
 5. Disparity quantisation: disparity ``f b / z`` rounded to ``1 / subpixel_steps`` pixel.
 6. Range limits: no reading outside ``[min_range_m, max_range_m]``.
 
+Structured-light extensions (all off in the default :class:`KinectNoise`, so data generated with it keeps
+its bytes; :func:`structured_light` returns them switched on, fitted to real frames):
+
+- Registration: the depth is delivered in the colour camera's view, ``registered_offset_m`` from the IR
+  camera towards the projector; points the IR camera cannot see from there get no reading either (a
+  narrower band on the right of near objects), and the projector shadow shrinks to ``baseline_m -
+  registered_offset_m``.
+- Dark dropout: no reading with probability ``dark_dropout * (1 - grey / dark_grey)`` on pixels darker
+  than ``dark_grey`` (the rendered grey stands in for the IR reflectance; needs ``intensity``).
+- Correlated axial noise: ``correlated_fraction`` of the axial variance comes as a smooth field (Gaussian
+  draws every ``correlated_cell_px`` pixels, interpolated bilinearly), as the sensor's block matching
+  correlates neighbouring errors; ``axial_quadratic`` replaces Nguyen's 0.0019 m^-1.
+- Edge mixing: each pixel next to a depth jump (``> 0.04 z`` to a horizontal neighbour) reads a depth
+  between its own and the neighbour's with probability ``edge_mixing`` (flying pixels).
+
+These steps draw from their own random stream (``[seed, 3]``), so switching one on leaves the draws of
+the others unchanged.
+
 Depth images are uint16 millimetres (camera-frame z), 0 = no reading.
 """
 
@@ -23,6 +41,7 @@ import functools
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 
@@ -41,11 +60,53 @@ class KinectNoise:
     grazing_angle_deg: float | None = 80.0
     min_range_m: float = 0.5
     max_range_m: float = 4.5
+    #: Quadratic coefficient of the axial sigma, metres per square metre (Nguyen et al.: 0.0019).
+    axial_quadratic: float = 0.0019
+    correlated_fraction: float = 0.0
+    correlated_cell_px: int = 4
+    registered_offset_m: float = 0.0
+    dark_grey: float = 50.0
+    dark_dropout: float = 0.0
+    edge_mixing: float = 0.0
 
 
-def axial_sigma(z: np.ndarray) -> np.ndarray:
+#: The structured-light extensions' settings; at their defaults (off) they are left out of a dataset's settings.
+STRUCTURED_LIGHT_FIELDS: tuple[str, ...] = (
+    "axial_quadratic",
+    "correlated_fraction",
+    "correlated_cell_px",
+    "registered_offset_m",
+    "dark_grey",
+    "dark_dropout",
+    "edge_mixing",
+)
+
+
+def structured_light() -> KinectNoise:
+    """The Kinect v1 model fitted to the real frames of ``../shared/data/real`` (``part-train realism``).
+
+    Fitted to (real, 45 mOSD table frames + the PCL office floor; figures in models/experiments.md):
+    plane residual robust std 2.07 / 3.74 / 8.06 / 15.5 mm at z 0.6-1 / 1-1.5 / 1.5-2 / 2-3 m
+    (``axial_quadratic`` 0.0035, with quantisation); median normal error on planes 3.3 / 2.6 / 2.9 / 3.9
+    degrees (``correlated_fraction``, ``correlated_cell_px``); missing depth in an 8-pixel band left of
+    objects 45.6%, right 35.3% (``registered_offset_m`` 0.025: the Kinect's colour camera sits 2.5 cm from
+    its IR camera towards the projector); missing on dark pixels (grey < 50) 9.4% (``dark_dropout``);
+    flying pixels at depth edges 0.5% (``edge_mixing``).
+    """
+    return KinectNoise(
+        axial_quadratic=0.0035,
+        correlated_fraction=0.6,
+        correlated_cell_px=6,
+        registered_offset_m=0.025,
+        dark_grey=50.0,
+        dark_dropout=0.3,
+        edge_mixing=0.02,
+    )
+
+
+def axial_sigma(z: np.ndarray, quadratic: float = 0.0019) -> np.ndarray:
     """Standard deviation of the axial noise in metres at camera-frame depth ``z`` (metres)."""
-    return 0.0012 + 0.0019 * (np.asarray(z) - 0.4) ** 2
+    return 0.0012 + quadratic * (np.asarray(z) - 0.4) ** 2
 
 
 def quantise_depth(z: np.ndarray, baseline_m: float, focal_px: float, subpixel_steps: int) -> np.ndarray:
@@ -103,29 +164,71 @@ def _lateral_offsets(rng: np.random.Generator, shape: tuple[int, int], sigma: fl
     return _offset_table(float(sigma))[rng.integers(0, 65536, size=shape, dtype=np.uint16)]
 
 
+def smooth_normal(rng: np.random.Generator, shape: tuple[int, int], cell_px: int) -> np.ndarray:
+    """(H, W) float32 noise of unit standard deviation correlated over about ``cell_px`` pixels: standard
+    normal draws on a grid every ``cell_px`` pixels, interpolated bilinearly and rescaled."""
+    h, w = shape
+    gh, gw = h // cell_px + 2, w // cell_px + 2
+    grid = rng.standard_normal((gh, gw)).astype(np.float32)
+    field = cv2.resize(grid, ((gw - 1) * cell_px, (gh - 1) * cell_px), interpolation=cv2.INTER_LINEAR)[:h, :w]
+    return field / np.float32(max(float(field.std()), 1e-6))
+
+
+def _mix_edges(z: np.ndarray, rng: np.random.Generator, probability: float) -> np.ndarray:
+    """``z`` (metres, 0 = none) with each pixel beside a horizontal depth jump read, with ``probability``,
+    at a uniform mix of its depth and the neighbour's across the jump."""
+    left, right = z[:, :-1], z[:, 1:]
+    jump = (left > 0) & (right > 0) & (np.abs(left - right) > 0.04 * np.minimum(left, right))
+    edge = np.zeros(z.shape, bool)
+    edge[:, :-1] |= jump
+    other = np.zeros_like(z)
+    other[:, :-1] = np.where(jump, right, 0)
+    edge_r = np.zeros(z.shape, bool)
+    edge_r[:, 1:] = jump
+    other[:, 1:] = np.where(jump & ~edge[:, 1:], left, other[:, 1:])
+    edge |= edge_r
+    vv, uu = np.nonzero(edge & (rng.random(z.shape) < probability))
+    t = rng.random(len(vv)).astype(np.float32)
+    out = z.copy()
+    out[vv, uu] = z[vv, uu] + t * (other[vv, uu] - z[vv, uu])
+    return out
+
+
 def apply_noise(
     depth_mm: np.ndarray,
     seed: int,
     noise: KinectNoise = KinectNoise(),
     cos_incidence: np.ndarray | None = None,
+    intensity: np.ndarray | None = None,
 ) -> np.ndarray:
     """Noisy uint16 millimetre depth from clean ``depth_mm`` (uint16 mm, 0 = none), seeded by ``seed``.
 
     ``cos_incidence``: (H, W) |cos| of the view-ray/normal angle, for grazing-angle dropouts.
+    ``intensity``: (H, W) uint8 grey, for the dark dropout.
     """
     if depth_mm.ndim != 2:
         raise ValueError(f"depth must be (H, W), got {depth_mm.shape}")
     if not noise.enabled:
         return depth_mm.copy()
     rng = np.random.default_rng([int(seed), 2])
+    extra = np.random.default_rng([int(seed), 3])  # the structured-light extensions' own stream
     h, w = depth_mm.shape
     z = depth_mm.astype(np.float32) / 1000.0
     missing = depth_mm == 0
     if noise.projector_shadows:
-        missing |= projector_shadow(np.where(missing, np.nan, z), noise.baseline_m, noise.focal_px)
+        clean = np.where(missing, np.nan, z)
+        offset = noise.registered_offset_m
+        missing |= projector_shadow(clean, noise.baseline_m - offset, noise.focal_px)
+        if offset > 0:  # hidden from the IR camera, at -offset along x from the delivered view
+            missing |= projector_shadow(clean[:, ::-1], offset, noise.focal_px)[:, ::-1]
     if noise.grazing_angle_deg is not None and cos_incidence is not None:
         missing |= cos_incidence < np.cos(np.radians(noise.grazing_angle_deg))
+    if noise.dark_dropout > 0 and intensity is not None:
+        darkness = np.clip(1.0 - intensity.astype(np.float32) / np.float32(noise.dark_grey), 0.0, 1.0)
+        missing |= extra.random((h, w), dtype=np.float32) < noise.dark_dropout * darkness
     z[missing] = 0.0
+    if noise.edge_mixing > 0:
+        z = _mix_edges(z, extra, noise.edge_mixing)
     if noise.lateral_sigma_px > 0:
         # Nearest-neighbour read at a Gaussian-shifted position: whole-pixel offsets round(N(0, sigma)).
         rows = np.clip(np.arange(h)[:, None] + _lateral_offsets(rng, (h, w), noise.lateral_sigma_px), 0, h - 1)
@@ -134,7 +237,14 @@ def apply_noise(
     valid = z > 0
     zv = z[valid]
     if noise.axial_noise:
-        zv = zv + standard_normal(rng, zv.shape) * axial_sigma(zv).astype(np.float32)
+        sigma = axial_sigma(zv, noise.axial_quadratic).astype(np.float32)
+        if noise.correlated_fraction > 0:
+            f = noise.correlated_fraction
+            smooth = smooth_normal(extra, (h, w), noise.correlated_cell_px)[valid]
+            draws = standard_normal(rng, zv.shape) * np.float32(np.sqrt(1 - f)) + smooth * np.float32(np.sqrt(f))
+        else:
+            draws = standard_normal(rng, zv.shape)
+        zv = zv + draws * sigma
     if noise.quantise:
         zv = quantise_depth(np.maximum(zv, 1e-3), noise.baseline_m, noise.focal_px, noise.subpixel_steps)
         zv = zv.astype(np.float32)
