@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from training.net import HEADS, NetConfig, PartNet, ProbabilityNet, angular_error, rotation_bin
+from service.model import HEADS
+from training.net import NetConfig, PartNet, ProbabilityNet, angular_error, rotation_bin
 
 
 def _net(**kwargs) -> PartNet:

@@ -2,11 +2,25 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import inspect
+import typing
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any, NoReturn
 
 import typer
 
+from training.config import TrainConfig
+
 app = typer.Typer(no_args_is_help=True, help="Part-perception training pipeline: data, training, evaluation, export.")
+
+
+def _fail(message: str, code: int = 1) -> NoReturn:
+    """End the command with one line on stderr (no traceback)."""
+    typer.echo(f"Error: {message}", err=True)
+    raise typer.Exit(code)
 
 
 def _parse_shard(text: str) -> tuple[int, int]:
@@ -19,8 +33,26 @@ def _parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
+#: The options each special mode of ``generate`` reads (the synthetic dataset reads all but ``--coseg`` and
+#: ``--class``); any other option given on the command line is refused, not silently ignored.
+_GENERATE_MODES = {
+    "--finalize": {"out", "finalize_only"},
+    "--coseg": {"out", "coseg", "class_name", "scenes", "seed", "clean_segments", "no_noise"},
+}
+
+
+def _refuse_unread_options(ctx: typer.Context, mode: str, reads: set[str]) -> None:
+    """Fail with one line naming the first option given on the command line that ``mode`` does not read."""
+    for param in ctx.command.params:
+        source = ctx.get_parameter_source(param.name)  # typer's own click: compare by name
+        if source is not None and source.name != "DEFAULT" and param.name not in reads:
+            flag = "/".join(param.opts + param.secondary_opts)
+            _fail(f"{flag} does not apply to {mode}", code=2)
+
+
 @app.command()
 def generate(
+    ctx: typer.Context,
     out: Path = typer.Option(..., "--out", help="Dataset directory (shards/, manifest.json, frames/)."),
     scenes: int = typer.Option(
         25_000, "--scenes", help="Training scenes (paper: 25,000); 0 with --test-scenes: a test split only."
@@ -34,13 +66,30 @@ def generate(
     finalize_only: bool = typer.Option(False, "--finalize", help="Only write the manifest (all shards present)."),
     clean_segments: bool = typer.Option(False, "--clean-segments", help="One segment per part, no corruption."),
     no_noise: bool = typer.Option(False, "--no-noise", help="Keep the clean rendered depth."),
+    scenes_kind: str = typer.Option(
+        "single", "--scenes-kind", help="single (one object alone, the paper's) | room (training.rooms)."
+    ),
     classes: str | None = typer.Option(None, "--classes", help="Comma-separated subset of classes."),
     coseg: Path | None = typer.Option(None, "--coseg", help="Render COSEG shapes (DIR/shapes, DIR/gt) as frames."),
     class_name: str = typer.Option("chair", "--class", help="Class of the COSEG shapes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
 ) -> None:
-    """Generate the synthetic RGB-D dataset (or, with --coseg, frames of real COSEG shapes)."""
+    """Generate the synthetic RGB-D dataset; with --scenes 0 and --test-scenes (and/or --val-scenes) only those
+    splits (an evaluation set); with --coseg, frames of real COSEG shapes; with --finalize, only the manifest.
+    Options a mode does not read are refused."""
     from training import data_engine
+
+    if coseg is not None and finalize_only:
+        _fail("--coseg and --finalize are two different modes: give one", code=2)
+    mode = "--coseg" if coseg is not None else "--finalize" if finalize_only else None
+    if mode is not None:
+        _refuse_unread_options(ctx, mode, _GENERATE_MODES[mode])
+    else:
+        _refuse_unread_options(
+            ctx, "the synthetic dataset (without --coseg)", {p.name for p in ctx.command.params} - {"class_name"}
+        )
+        if scenes == 0 and not (test_scenes or val_scenes):
+            _fail("--scenes 0 generates only the splits given by --test-scenes / --val-scenes: give one", code=2)
     from training.kinect import KinectNoise
     from training.segmenter import SegmenterConfig
 
@@ -65,6 +114,7 @@ def generate(
         classes=tuple(c.strip() for c in classes.split(",")) if classes else data_engine.CLASSES,
         noise=noise,
         segmenter=segmenter,
+        scenes_kind=scenes_kind,
     )
     manifest = data_engine.generate(out, settings, workers, frames, _parse_shard(shard), progress)
     if manifest is None:
@@ -100,35 +150,64 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(t.strip() for t in text.split(",") if t.strip())
 
 
+def _cli_type(kind: Any) -> Any:
+    """The option type of a config field's type: tuples are given comma-separated (a ``str`` option)."""
+    return str if typing.get_origin(kind) is tuple else kind
+
+
+def _cli_default(value: Any) -> Any:
+    return ",".join(str(v) for v in value) if isinstance(value, tuple) else value
+
+
+def _from_cli(value: Any, kind: Any) -> Any:
+    """A config field's value from its option's value (``"16,32"`` -> ``(16, 32)`` for a tuple of ints)."""
+    if typing.get_origin(kind) is not tuple:
+        return value
+    element = typing.get_args(kind)[0]
+    return tuple(element(v) for v in _names(value))
+
+
+def config_options(config: type, skip: tuple[str, ...] = ()) -> Callable[[Callable], Callable]:
+    """Give a command one option per field of the dataclass ``config`` (``--field-name``; the field's default
+    and its ``help`` metadata), so the defaults live in the dataclass only. The command receives the fields'
+    values as ``config_values`` (a dict ready for ``config(**config_values)``); fields in ``skip`` are left out.
+    """
+    kinds = typing.get_type_hints(config)
+    fields = [f for f in dataclasses.fields(config) if f.name not in skip]
+
+    def decorate(command: Callable) -> Callable:
+        own = [p for p in inspect.signature(command, eval_str=True).parameters.values() if p.name != "config_values"]
+        added = []
+        for f in fields:
+            required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            default = ... if required else _cli_default(f.default)
+            option = typer.Option(default, "--" + f.name.replace("_", "-"), help=f.metadata.get("help"))
+            added.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=option,
+                                           annotation=_cli_type(kinds[f.name])))  # fmt: skip
+
+        @functools.wraps(command)
+        def run(**kwargs: Any) -> Any:
+            values = {f.name: _from_cli(kwargs.pop(f.name), kinds[f.name]) for f in fields}
+            return command(config_values=values, **kwargs)
+
+        params = [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in own] + added
+        run.__signature__ = inspect.Signature(params)
+        run.__annotations__ = {p.name: p.annotation for p in params}
+        return run
+
+    return decorate
+
+
+def _require_split(data: Path, split: str) -> None:
+    """Fail with one line when ``data`` has no shards of ``split``."""
+    if not any((data / "shards").glob(f"{split}-*.npz")):
+        _fail(f"no {split} data in {data}/shards: run `part-train generate --out {data}` first")
+
+
 @app.command()
+@config_options(TrainConfig, skip=("command",))
 def train(
-    data: Path = typer.Option(..., "--data", help="Dataset directory (shards/, manifest.json)."),
-    out: Path = typer.Option(Path("runs/part-net"), "--out", help="Run directory: ckpt.pt, log.jsonl, sweep.json."),
-    inputs: str = typer.Option("mask,intensity,depth,normals", "--inputs", help="Input groups, comma-separated."),
-    heads: str = typer.Option(
-        "full_part,object_class,reduced_part,rotation", "--heads", help="Heads; the first one feeds the others."
-    ),
-    rotation_mode: str = typer.Option("binned", "--rotation-mode", help="binned | regression."),
-    rotation_bins: int = typer.Option(36, "--rotation-bins", help="Rotation bins (36 = 10 degrees each)."),
-    optimizer: str = typer.Option("adam", "--optimizer", help="adam | sgd (momentum 0.9)."),
-    lr: float = typer.Option(1e-3, "--lr", help="Learning rate."),
-    batch_size: int = typer.Option(128, "--batch-size", help="Batch size per process."),
-    epochs: int = typer.Option(30, "--epochs", help="Most epochs."),
-    patience: int = typer.Option(5, "--patience", help="Early stopping: epochs without a better val loss."),
-    seed: int = typer.Option(0, "--seed", help="Seed of weights, order and dropout."),
-    threads: int = typer.Option(0, "--threads", help="Torch threads per process (0 = cores / processes)."),
-    workers: int = typer.Option(0, "--workers", help="DataLoader worker processes."),
-    time_limit_min: float | None = typer.Option(None, "--time-limit-min", help="Stop gracefully after this."),
-    max_train_parts: int | None = typer.Option(None, "--max-train-parts", help="Train on a random subset."),
-    max_val_parts: int | None = typer.Option(None, "--max-val-parts", help="Validate on a random subset."),
-    conv_channels: str = typer.Option("16,32", "--conv-channels", help="Channels of the two conv modules."),
-    hidden: int = typer.Option(256, "--hidden", help="Width of the shared fully connected layer."),
-    dropout: float = typer.Option(0.5, "--dropout", help="Dropout before the fully connected layer."),
-    jitter_shift: float = typer.Option(0.0, "--jitter-shift", help="Crop jitter: most shift, crop pixels."),
-    jitter_zoom: float = typer.Option(0.0, "--jitter-zoom", help="Crop jitter: most zoom (0.1 = +-10%)."),
-    rotation_sigma: float = typer.Option(
-        0.0, "--rotation-sigma", help="Soft binned-rotation targets: Gaussian sigma, degrees (0 = one-hot)."
-    ),
+    config_values: dict,
     resume: bool = typer.Option(False, "--resume", help="Continue from OUT/ckpt.pt."),
     lr_sweep: bool = typer.Option(False, "--lr-sweep", help="Sweep lr 1e-1 ... 1e-6 instead (short runs)."),
     sweep_epochs: int = typer.Option(1, "--sweep-epochs", help="Epochs of each sweep run."),
@@ -136,36 +215,35 @@ def train(
     """Train the part network (single process, or under torchrun for data parallel)."""
     from training import train as trainer
 
-    cfg = trainer.TrainConfig(
-        data=str(data),
-        out=str(out),
-        inputs=_names(inputs),
-        heads=_names(heads),
-        rotation_mode=rotation_mode,
-        rotation_bins=rotation_bins,
-        optimizer=optimizer,
-        lr=lr,
-        batch_size=batch_size,
-        epochs=epochs,
-        patience=patience,
-        seed=seed,
-        threads=threads,
-        workers=workers,
-        time_limit_min=time_limit_min,
-        max_train_parts=max_train_parts,
-        max_val_parts=max_val_parts,
-        conv_channels=tuple(int(c) for c in _names(conv_channels)),
-        hidden=hidden,
-        dropout=dropout,
-        jitter_shift=jitter_shift,
-        jitter_zoom=jitter_zoom,
-        rotation_sigma=rotation_sigma,
-        command=_command(),
-    )
+    try:
+        cfg = TrainConfig(**config_values, command=_command())
+        cfg.net_config()
+    except ValueError as exc:
+        _fail(str(exc))
+    for split in ("train", "val"):
+        _require_split(Path(cfg.data), split)
+    if resume and not (Path(cfg.out) / trainer.CHECKPOINT).is_file():
+        _fail(f"--resume: no checkpoint {Path(cfg.out) / trainer.CHECKPOINT} to continue")
     if lr_sweep:
         trainer.lr_sweep(cfg, epochs=sweep_epochs)
     else:
         trainer.train(cfg, resume=resume)
+
+
+@app.command()
+def curves(
+    run: Path = typer.Option(..., "--run", help="Training run folder (ckpt.pt or log.jsonl)."),
+    out: Path | None = typer.Option(None, "--out", help="PNG to write (default RUN/curves.png)."),
+) -> None:
+    """Redraw a run's training curves (loss and accuracy per epoch, train and validation) from its history."""
+    from training.curves import CURVES, plot_training_curves, run_history
+
+    try:
+        history = run_history(run)
+    except FileNotFoundError as exc:
+        _fail(str(exc))
+    path = plot_training_curves(history, out or run / CURVES, title=run.name)
+    typer.echo(f"wrote {path} ({len(history)} epochs)")
 
 
 @app.command()
@@ -185,6 +263,12 @@ def evaluate(
 
     if data is None and frames is None:
         raise typer.BadParameter("give --data and/or --frames")
+    if not model.is_file():
+        _fail(f"model not found: {model} (write one with `part-train export`)")
+    if data is not None:
+        _require_split(data, split)
+    if frames is not None and not frames.is_dir():
+        _fail(f"not a folder of frames: {frames}")
     if data is not None:
         r = evaluation.evaluate_split(model, data, split, out, threads=threads, symmetry=symmetry)
         keys = ("full_part", "reduced_part", "full_part_served", "reduced_part_served", "object_class_vote")
@@ -203,7 +287,9 @@ def evaluate(
 @app.command()
 def export(
     checkpoint: Path = typer.Option(..., "--checkpoint", help="Training checkpoint (OUT/ckpt.pt)."),
-    out: Path = typer.Option(Path("models/part-perception.onnx"), "--out", help="ONNX file to write."),
+    out: Path | None = typer.Option(
+        None, "--out", help="ONNX file to write (default: NAME.onnx beside the checkpoint, in the run's folder)."
+    ),
     name: str = typer.Option("part-perception", "--name", help="Model name (metadata)."),
     version: str = typer.Option(..., "--version", help="Model version (metadata)."),
     weights: str = typer.Option("best_model", "--weights", help="best_model | model (the latest epoch)."),
@@ -211,6 +297,9 @@ def export(
     """Export a checkpoint to the self-describing ONNX model (softmax in the graph, metadata props)."""
     from training.export import export_onnx, model_opset
 
+    if not checkpoint.is_file():
+        _fail(f"checkpoint not found: {checkpoint} (train one with `part-train train`)")
+    out = out or checkpoint.parent / f"{name}.onnx"
     meta = export_onnx(checkpoint, out, name, version, export_command=_command(), weights=weights)
     typer.echo(f"wrote {out}: {meta.name} {meta.version}, heads {meta.heads}, opset {model_opset(out)}")
 
@@ -227,6 +316,27 @@ def experiments_report(
 
     out.write_text(report(runs, best, best_clean))
     typer.echo(f"wrote {out}")
+
+
+@app.command()
+def realism(
+    real: Path = typer.Option(..., "--real", help="Folder of real frames (plain layout; mOSD NAME.objects.png used)."),
+    synthetic: Path = typer.Option(..., "--synthetic", help="Folder of generated frames (`generate --frames`)."),
+    out: Path = typer.Option(Path("runs/realism"), "--out", help="Folder for realism.md, realism.json, realism.png."),
+    exclude: str = typer.Option(
+        "redwood", "--exclude", help="Comma-separated name prefixes of real frames to leave out (redwood: rendered)."
+    ),
+    max_frames: int | None = typer.Option(None, "--max-frames", help="Use at most this many synthetic frames."),
+) -> None:
+    """Sim-to-real gap: the same depth and intensity statistics on real and generated frames, side by side."""
+    from training.realism import realism_report
+
+    for folder in (real, synthetic):
+        if not folder.is_dir():
+            raise typer.BadParameter(f"not a folder: {folder}")
+    rows = realism_report(real, synthetic, out, _names(exclude), max_frames)
+    met = sum(1 for r in rows if r["within"])
+    typer.echo(f"{met}/{sum(1 for r in rows if r['within'] is not None)} figures within 20% -> {out / 'realism.md'}")
 
 
 if __name__ == "__main__":

@@ -8,9 +8,13 @@ rotation bins, name, version, training data hash, the exact commands) is written
 
 from __future__ import annotations
 
+import logging
 import shlex
 import sys
 import tempfile
+import warnings
+from collections.abc import Iterator
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -61,6 +65,36 @@ def checkpoint_metadata(state: dict, name: str, version: str, command: str) -> M
     )
 
 
+class _DropTorchvisionNotice(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("torchvision is not installed")
+
+
+@contextmanager
+def _quiet_torch_export() -> Iterator[None]:
+    """Silence two notices torch 2.13's ONNX exporter gives on every export, both from inside torch:
+
+    - "torchvision is not installed. Skipping torchvision::nms" (and roi_align, roi_pool, deform_conv2d):
+      the exporter's op registry logs it while listing the torchvision ops it could translate; our graph
+      uses none of them and the project does not need torchvision;
+    - ``FutureWarning: isinstance(treespec, LeafSpec) is deprecated``: torch.export deep-copies its own
+      module call graph's tree specs in ``run_decompositions`` (torch's code, not a call of ours).
+
+    Only these two messages are dropped; every other warning and log record still shows.
+    """
+    registry_log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    notice = _DropTorchvisionNotice()
+    registry_log.addFilter(notice)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings(
+                "ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated", category=FutureWarning
+            )
+            yield
+    finally:
+        registry_log.removeFilter(notice)
+
+
 def export_onnx(
     checkpoint: str | Path,
     out: str | Path,
@@ -84,17 +118,18 @@ def export_onnx(
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory() as tmp:
         raw = Path(tmp) / "model.onnx"
-        program = torch.onnx.export(
-            wrapper,
-            (example,),
-            input_names=[INPUT_NAME],
-            output_names=list(meta.heads),
-            dynamic_shapes=({0: torch.export.Dim("N")},),
-            opset_version=opset,
-            dynamo=True,
-            external_data=False,
-            verbose=False,
-        )
+        with _quiet_torch_export():
+            program = torch.onnx.export(
+                wrapper,
+                (example,),
+                input_names=[INPUT_NAME],
+                output_names=list(meta.heads),
+                dynamic_shapes=({0: torch.export.Dim("N")},),
+                opset_version=opset,
+                dynamo=True,
+                external_data=False,
+                verbose=False,
+            )
         program.save(str(raw), external_data=False)
         model = onnx.load(str(raw))
     del model.metadata_props[:]

@@ -16,71 +16,10 @@ trained net for export so that outputs are probabilities (and regression degrees
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 from torch import nn
 
-from service.crops import CROP_SIZE
-from service.labels import CLASSES, FULL_PARTS, REDUCED_PARTS
-from service.model import HEADS, ROTATION_MODES
-
-_CLASS_COUNTS = {"object_class": len(CLASSES), "full_part": len(FULL_PARTS), "reduced_part": len(REDUCED_PARTS)}
-
-
-@dataclass
-class NetConfig:
-    """Architecture of a :class:`PartNet`.
-
-    ``heads``: selected heads in branch order (the first one's softmax feeds the others).
-    ``conv_channels``/``conv_kernel``/``conv_stride``/``pool``: the two conv modules; each is
-    Conv(kernel, stride, 'same'-style padding) -> ReLU -> MaxPool(pool).
-    ``hidden``: width of the shared fully connected layer; ``branch``: width of each head's own layer.
-    """
-
-    in_channels: int
-    heads: tuple[str, ...] = ("full_part", "object_class", "reduced_part", "rotation")
-    rotation_mode: str = "binned"
-    rotation_bins: int = 36
-    conv_channels: tuple[int, int] = (16, 32)
-    conv_kernel: int = 5
-    conv_stride: tuple[int, int] = (2, 1)
-    pool: tuple[int, int] = (2, 2)
-    dropout: float = 0.5
-    hidden: int = 256
-    branch: int = 128
-    input_size: int = CROP_SIZE
-
-    def __post_init__(self) -> None:
-        self.heads = tuple(self.heads)
-        self.conv_channels = tuple(self.conv_channels)
-        self.conv_stride = tuple(self.conv_stride)
-        self.pool = tuple(self.pool)
-        if not self.heads:
-            raise ValueError("select at least one head")
-        unknown = [h for h in self.heads if h not in HEADS]
-        if unknown or len(set(self.heads)) != len(self.heads):
-            raise ValueError(f"heads must be distinct names from {list(HEADS)}, got {list(self.heads)}")
-        if self.rotation_mode not in ROTATION_MODES:
-            raise ValueError(f"rotation_mode must be one of {list(ROTATION_MODES)}, got {self.rotation_mode!r}")
-        if self.rotation_bins < 2 or 360 % self.rotation_bins:
-            raise ValueError(f"rotation_bins must divide 360 and be >= 2, got {self.rotation_bins}")
-        if self.in_channels < 1:
-            raise ValueError("in_channels must be >= 1")
-
-    @property
-    def rotation_bin_width(self) -> float:
-        """Degrees per rotation bin."""
-        return 360.0 / self.rotation_bins
-
-    def head_size(self, head: str) -> int:
-        """Number of outputs of ``head``."""
-        if head == "rotation":
-            return self.rotation_bins if self.rotation_mode == "binned" else 1
-        return _CLASS_COUNTS[head]
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+from training.config import NetConfig
 
 
 def _conv_module(c_in: int, c_out: int, kernel: int, stride: int, pool: int) -> nn.Sequential:

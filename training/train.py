@@ -18,7 +18,6 @@ import hashlib
 import json
 import math
 import os
-import shlex
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -35,6 +34,7 @@ from tqdm import tqdm
 
 from service.crops import expand_channels
 from training.augment import soft_rotation_targets
+from training.config import TrainConfig
 from training.curves import CURVES, plot_training_curves
 from training.data_engine import load_split
 from training.net import NetConfig, PartNet, angular_error
@@ -44,62 +44,6 @@ from training.part_dataset import PartsDataset, manifest_data_hash
 CHECKPOINT = "ckpt.pt"
 #: Learning rates of ``--lr-sweep`` (the paper's sweep, 1e-1 ... 1e-6).
 SWEEP_LRS: tuple[float, ...] = (1e-1, 1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
-
-
-@dataclass
-class TrainConfig:
-    """One training run. Times in minutes; ``threads`` = 0 picks CPU cores / local processes."""
-
-    data: str
-    out: str = "runs/part-net"
-    inputs: tuple[str, ...] = ("mask", "intensity", "depth", "normals")
-    heads: tuple[str, ...] = ("full_part", "object_class", "reduced_part", "rotation")
-    rotation_mode: str = "binned"
-    rotation_bins: int = 36
-    optimizer: str = "adam"
-    lr: float = 1e-3
-    momentum: float = 0.9
-    weight_decay: float = 0.0
-    batch_size: int = 128
-    epochs: int = 30
-    patience: int = 5
-    plateau_patience: int = 1
-    plateau_factor: float = 0.3
-    seed: int = 0
-    threads: int = 0
-    workers: int = 0
-    time_limit_min: float | None = None
-    stat_samples: int = 5000
-    max_train_parts: int | None = None
-    max_val_parts: int | None = None
-    jitter_shift: float = 0.0
-    jitter_zoom: float = 0.0
-    rotation_sigma: float = 0.0
-    conv_channels: tuple[int, int] = (16, 32)
-    hidden: int = 256
-    dropout: float = 0.5
-    command: str = field(default_factory=lambda: shlex.join([Path(sys.argv[0]).name, *sys.argv[1:]]))
-
-    def __post_init__(self) -> None:
-        self.inputs, self.heads = tuple(self.inputs), tuple(self.heads)
-        self.conv_channels = tuple(self.conv_channels)
-        if self.optimizer not in ("adam", "sgd"):
-            raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
-        if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.patience < 1:
-            raise ValueError("lr, batch_size, epochs and patience must be positive")
-        if self.jitter_shift < 0 or self.jitter_zoom < 0 or self.rotation_sigma < 0:
-            raise ValueError("jitter_shift, jitter_zoom and rotation_sigma must be >= 0")
-
-    def net_config(self) -> NetConfig:
-        return NetConfig(
-            in_channels=len(expand_channels(self.inputs)),
-            heads=self.heads,
-            rotation_mode=self.rotation_mode,
-            rotation_bins=self.rotation_bins,
-            conv_channels=self.conv_channels,
-            hidden=self.hidden,
-            dropout=self.dropout,
-        )
 
 
 def head_losses(
