@@ -44,6 +44,13 @@ class ConfusionMatrix:
             self.counts = np.pad(self.counts, ((0, 1), (0, 1)))
         return self._index[label]
 
+    @classmethod
+    def from_indices(cls, labels: Sequence[str], truth: np.ndarray, predicted: np.ndarray) -> ConfusionMatrix:
+        """The matrix of index pairs ``(truth[i], predicted[i])`` into ``labels`` (vectorised)."""
+        cm = cls(labels)
+        np.add.at(cm.counts, (np.asarray(truth, np.int64), np.asarray(predicted, np.int64)), 1)
+        return cm
+
     def add(self, truth: str, predicted: str) -> None:
         t, p = self._slot(truth), self._slot(predicted)
         self.counts[t, p] += 1
@@ -62,10 +69,16 @@ class ConfusionMatrix:
         return {"labels": list(self.labels), "matrix": self.counts.tolist()}
 
 
-def _rotation_summary(errors: list[float]) -> dict[str, Any] | None:
-    if not errors:
-        return None
-    e = np.asarray(errors)
+def rotation_summary(errors: Sequence[float] | np.ndarray, curve_step: float | None = None) -> dict[str, Any]:
+    """Rotation errors (degrees) summarised: AUC accuracy ``1 - mean(e) / 180``, mean and median error, shares
+    under :data:`ROTATION_THRESHOLDS`; ``{"count": 0}`` when empty.
+
+    ``curve_step`` (degrees) adds the fraction-under-error curve ``{"degrees": [0, step, ..., 180],
+    "fraction": [share of errors <= d]}`` (the paper's figure 5).
+    """
+    e = np.asarray(errors, dtype=np.float64)
+    if e.size == 0:
+        return {"count": 0}
     summary = {
         "count": int(e.size),
         "auc": float(1.0 - e.mean() / 180.0),
@@ -73,6 +86,10 @@ def _rotation_summary(errors: list[float]) -> dict[str, Any] | None:
         "median_error_degrees": float(np.median(e)),
     }
     summary.update({f"share_under_{t}": float((e < t).mean()) for t in ROTATION_THRESHOLDS})
+    if curve_step is not None:
+        degrees = np.arange(0.0, 180.0 + curve_step / 2, curve_step)
+        fraction = np.searchsorted(np.sort(e), degrees, side="right") / e.size
+        summary["curve"] = {"degrees": degrees.tolist(), "fraction": fraction.tolist()}
     return summary
 
 
@@ -111,7 +128,7 @@ def accuracy_report(pairs: Iterable[tuple[dict[str, Any], PerceptionResponse]]) 
         },
         "reduced_part": {"count": reduced.total, "accuracy": reduced.accuracy},
         "object_class": {"count": classes.total, "accuracy": classes.accuracy, "unclassified": unclassified_objects},
-        "rotation": _rotation_summary(rotation_errors),
+        "rotation": rotation_summary(rotation_errors) if rotation_errors else None,
         "confusion": {
             "object_class": classes.to_dict(),
             "full_part": full.to_dict(),

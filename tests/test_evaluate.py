@@ -7,16 +7,15 @@ import json
 import numpy as np
 import pytest
 
+from service.accuracy import ConfusionMatrix, rotation_summary
 from service.labels import CLASSES, FULL_TO_CLASS
 from service.pipeline import MIN_PIXELS
 from tests.conftest import SAMPLE_FRAMES
 from tests.test_train import TINY, write_synthetic_shards
 from training.evaluate import (
     classification_summary,
-    confusion_matrix,
     evaluate_frames,
     evaluate_split,
-    rotation_summary,
     split_metrics,
 )
 from training.export import export_onnx
@@ -33,9 +32,9 @@ def synthetic_data(tmp_path_factory):
 
 
 def test_classification_summary_of_a_known_matrix():
-    cm = confusion_matrix(np.array([0, 0, 0, 1, 1, 2]), np.array([0, 0, 1, 1, 1, 1]), 3)
-    assert cm.tolist() == [[2, 1, 0], [0, 2, 0], [0, 1, 0]]
-    s = classification_summary(cm, ["a", "b", "c"])
+    cm = ConfusionMatrix.from_indices(["a", "b", "c"], np.array([0, 0, 0, 1, 1, 2]), np.array([0, 0, 1, 1, 1, 1]))
+    assert cm.counts.tolist() == [[2, 1, 0], [0, 2, 0], [0, 1, 0]]
+    s = classification_summary(cm)
     assert s["accuracy"] == pytest.approx(4 / 6)
     assert s["per_class"]["a"] == {"precision": 1.0, "recall": pytest.approx(2 / 3), "f1": 0.8, "support": 3}
     assert s["per_class"]["b"]["precision"] == pytest.approx(0.5) and s["per_class"]["b"]["recall"] == 1.0

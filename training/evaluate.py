@@ -27,23 +27,15 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
-from service.accuracy import accuracy_report
-from service.frame_folders import decode_frame, list_frames, load_request, load_truth
-from service.fusion import (
-    angular_error,
-    circular_mean_degrees,
-    fuse_rotation_bins,
-    part_weights,
-    vote_object_class,
-)
+from service.accuracy import ROTATION_THRESHOLDS, ConfusionMatrix, accuracy_report, rotation_summary
+from service.frame_folders import encoded_frame, list_frames, load_request, load_truth
+from service.fusion import angular_error, fuse_rotation, part_weights, vote_object_class
 from service.labels import CLASSES, FULL_PARTS, FULL_TO_CLASS, FULL_TO_REDUCED, REDUCED_PARTS
 from service.model import PartModel
 from service.pipeline import MIN_PIXELS, Perceiver
 from training.part_dataset import PartsDataset
 from training.symmetry import CONTINUOUS, dataset_orders, symmetric_error
 
-#: Rotation error thresholds (degrees) whose share is reported, as in the paper.
-ROTATION_THRESHOLDS = (10, 25)
 _LABELS = {"object_class": CLASSES, "full_part": FULL_PARTS, "reduced_part": REDUCED_PARTS}
 _TITLES = {
     "object_class": "Object class (object-class head)",
@@ -60,62 +52,39 @@ _TITLES = {
 # --------------------------------------------------------------------------- metrics
 
 
-def confusion_matrix(truth: np.ndarray, predicted: np.ndarray, n: int) -> np.ndarray:
-    """(n, n) counts, rows = truth, columns = prediction."""
-    cm = np.zeros((n, n), dtype=np.int64)
-    np.add.at(cm, (np.asarray(truth, np.int64), np.asarray(predicted, np.int64)), 1)
-    return cm
-
-
 def _ratio(a: np.ndarray, b: np.ndarray) -> list[float | None]:
     return [float(x / y) if y > 0 else None for x, y in zip(a, b, strict=True)]
 
 
-def classification_summary(cm: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
+def classification_summary(cm: ConfusionMatrix) -> dict[str, Any]:
     """Accuracy and per-class precision, recall, F1 and support of a confusion matrix (None where undefined)."""
-    tp = np.diag(cm).astype(np.float64)
-    precision = _ratio(tp, cm.sum(axis=0))
-    recall = _ratio(tp, cm.sum(axis=1))
+    counts = cm.counts
+    tp = np.diag(counts).astype(np.float64)
+    precision = _ratio(tp, counts.sum(axis=0))
+    recall = _ratio(tp, counts.sum(axis=1))
     per_class = {}
-    for i, label in enumerate(labels):
+    for i, label in enumerate(cm.labels):
         p, r = precision[i], recall[i]
         f1 = 2 * p * r / (p + r) if p is not None and r is not None and p + r > 0 else None
-        per_class[label] = {"precision": p, "recall": r, "f1": f1, "support": int(cm[i].sum())}
-    total = int(cm.sum())
+        per_class[label] = {"precision": p, "recall": r, "f1": f1, "support": int(counts[i].sum())}
+    total = cm.total
     return {
         "count": total,
         "accuracy": float(tp.sum() / total) if total else None,
         "per_class": per_class,
-        "confusion": {"labels": list(labels), "matrix": cm.tolist()},
+        "confusion": cm.to_dict(),
     }
 
 
-def rotation_summary(errors: np.ndarray, curve_step: float = 1.0) -> dict[str, Any]:
-    """AUC accuracy ``1 - mean(e) / 180``, mean/median error, shares under the thresholds and the curve.
-
-    ``curve``: ``{"degrees": [0, step, ..., 180], "fraction": [share of errors <= d]}``.
-    """
-    e = np.asarray(errors, dtype=np.float64)
-    if e.size == 0:
-        return {"count": 0}
-    degrees = np.arange(0.0, 180.0 + curve_step / 2, curve_step)
-    fraction = np.searchsorted(np.sort(e), degrees, side="right") / e.size
-    out = {
-        "count": int(e.size),
-        "auc": float(1.0 - e.mean() / 180.0),
-        "mean_error_degrees": float(e.mean()),
-        "median_error_degrees": float(np.median(e)),
-    }
-    out |= {f"share_under_{t}": float((e < t).mean()) for t in ROTATION_THRESHOLDS}
-    return out | {"curve": {"degrees": degrees.tolist(), "fraction": fraction.tolist()}}
+def _classification(truth: np.ndarray, predicted: np.ndarray, labels: Sequence[str]) -> dict[str, Any]:
+    """:func:`classification_summary` of label indices ``truth`` against ``predicted``."""
+    return classification_summary(ConfusionMatrix.from_indices(labels, truth, predicted))
 
 
-def decode_rotation(values: np.ndarray, rotation: dict) -> np.ndarray:
-    """Degrees per part from the model's rotation output: regression values as they are, binned outputs
-    through ``service.fusion.fuse_rotation_bins`` for each part alone (the service's decoding)."""
-    if rotation["mode"] == "regression":
-        return values[:, 0].astype(np.float64) % 360.0
-    return np.array([fuse_rotation_bins(row[None], np.ones(1))[0] for row in values])
+def decode_rotation(values: np.ndarray, mode: str) -> np.ndarray:
+    """Degrees per part from the model's rotation output: ``service.fusion.fuse_rotation`` for each part
+    alone (the service's decoding)."""
+    return np.array([fuse_rotation(row[None], np.ones(1), mode)[0] for row in values])
 
 
 # --------------------------------------------------------------------------- split evaluation
@@ -131,12 +100,6 @@ def predict_split(model: PartModel, ds: PartsDataset, batch_size: int = 512) -> 
     return {h: np.concatenate(v) for h, v in outputs.items()}
 
 
-def _fused_rotation(values: np.ndarray, weights: np.ndarray, rotation: dict) -> float:
-    if rotation["mode"] == "regression":
-        return circular_mean_degrees(values[:, 0], weights)
-    return fuse_rotation_bins(values, weights)[0]
-
-
 def split_metrics(
     outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: dict, orders: np.ndarray | None = None
 ) -> dict[str, Any]:
@@ -145,31 +108,47 @@ def split_metrics(
     ``orders``: (len(ds),) rotational symmetry order of each part's instance (``training.symmetry``), for
     the symmetry-aware rotation scores; None leaves them out.
     """
+    results: dict[str, Any] = {"parts": len(ds)} | _part_metrics(outputs, ds)
+    objects = _objects(outputs, ds, rotation["mode"])
+    results["objects"] = len(objects["first"])
+    if "voted" in objects:
+        truth = ds.targets["object_class"][objects["first"]]
+        results["object_class_vote"] = _classification(truth, objects["voted"], CLASSES)
+    if "rotation" in outputs:
+        results["rotation"] = _rotation_metrics(outputs["rotation"], ds, rotation["mode"], objects, orders)
+    return results
+
+
+def _part_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset) -> dict[str, Any]:
+    """Per head: every part, the parts the service classifies, and the full-part head read as reduced/class."""
     t = ds.targets
-    results: dict[str, Any] = {"parts": len(ds)}
+    results = {}
     for head, labels in _LABELS.items():
         if head in outputs:
-            cm = confusion_matrix(t[head], outputs[head].argmax(1), len(labels))
-            results[head] = classification_summary(cm, labels)
+            results[head] = _classification(t[head], outputs[head].argmax(1), labels)
     served = ds.pixels >= MIN_PIXELS
     for head, labels in (("full_part", FULL_PARTS), ("reduced_part", REDUCED_PARTS)):
         if head in outputs:
-            cm = confusion_matrix(t[head][served], outputs[head][served].argmax(1), len(labels))
-            results[f"{head}_served"] = classification_summary(cm, labels) | {"share_of_parts": float(served.mean())}
-    has_full = "full_part" in outputs
-    if has_full:
+            summary = _classification(t[head][served], outputs[head][served].argmax(1), labels)
+            results[f"{head}_served"] = summary | {"share_of_parts": float(served.mean())}
+    if "full_part" in outputs:
         full_pred = outputs["full_part"].argmax(1)
         derived = {
             "full_part_as_reduced": (np.asarray(FULL_TO_REDUCED), "reduced_part", REDUCED_PARTS),
             "full_part_as_class": (np.asarray(FULL_TO_CLASS), "object_class", CLASSES),
         }
         for key, (mapping, target, labels) in derived.items():
-            results[key] = classification_summary(confusion_matrix(t[target], mapping[full_pred], len(labels)), labels)
+            results[key] = _classification(t[target], mapping[full_pred], labels)
+    return results
 
-    # objects: the part vote for the class (figure 8) and the fused rotation
+
+def _objects(outputs: dict[str, np.ndarray], ds: PartsDataset, mode: str) -> dict[str, np.ndarray]:
+    """Per object (scene): ``first`` (index of its first part), ``voted`` (the part vote for the class, figure 8;
+    with a full-part head) and ``fused`` (its fused rotation in degrees; with a rotation head)."""
     scenes, first = np.unique(ds.scene, return_index=True)
     order = np.argsort(ds.scene, kind="stable")
     groups = np.split(order, np.searchsorted(ds.scene[order], scenes)[1:])
+    has_full, has_rotation = "full_part" in outputs, "rotation" in outputs
     voted, fused = np.empty(len(scenes), np.int64), np.empty(len(scenes))
     for k, rows in enumerate(groups):
         if has_full:
@@ -177,33 +156,33 @@ def split_metrics(
             voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights)))
         else:  # without part probabilities, rotation is fused by evidence alone
             weights = np.sqrt(ds.pixels[rows].astype(np.float64))
-        if "rotation" in outputs:
-            fused[k] = _fused_rotation(outputs["rotation"][rows], weights, rotation)
-    object_class = t["object_class"][first]
-    results["objects"] = len(scenes)
-    if has_full:
-        results["object_class_vote"] = classification_summary(
-            confusion_matrix(object_class, voted, len(CLASSES)), CLASSES
-        )
+        if has_rotation:
+            fused[k] = fuse_rotation(outputs["rotation"][rows], weights, mode)[0]
+    return {"first": first} | ({"voted": voted} if has_full else {}) | ({"fused": fused} if has_rotation else {})
 
-    if "rotation" in outputs:
-        part_deg = decode_rotation(outputs["rotation"], rotation)
-        part_err = angular_error(part_deg, t["rotation"])
-        obj_err = angular_error(fused, t["rotation"][first])
-        results["rotation"] = {"mode": rotation["mode"]} | _rotation_summaries(part_err, obj_err, t["object_class"])
-        if orders is not None:
-            results["rotation"]["symmetry_aware"] = _symmetric_rotation(
-                part_deg, fused, t, first, np.asarray(orders, np.int64)
-            )
+
+def _rotation_metrics(
+    values: np.ndarray, ds: PartsDataset, mode: str, objects: dict[str, np.ndarray], orders: np.ndarray | None
+) -> dict[str, Any]:
+    """Rotation errors of the parts and the fused objects, plain and (with ``orders``) symmetry-aware."""
+    t, first = ds.targets, objects["first"]
+    part_deg = decode_rotation(values, mode)
+    part_err = angular_error(part_deg, t["rotation"])
+    obj_err = angular_error(objects["fused"], t["rotation"][first])
+    results = {"mode": mode} | _rotation_summaries(part_err, obj_err, t["object_class"])
+    if orders is not None:
+        results["symmetry_aware"] = _symmetric_rotation(
+            part_deg, objects["fused"], t, first, np.asarray(orders, np.int64)
+        )
     return results
 
 
 def _rotation_summaries(part_err: np.ndarray, obj_err: np.ndarray, part_class: np.ndarray) -> dict[str, Any]:
     """:func:`rotation_summary` of the parts' errors, the objects' errors and the parts' errors per class."""
     return {
-        "parts": rotation_summary(part_err),
-        "objects": rotation_summary(obj_err),
-        "per_class": {c: rotation_summary(part_err[part_class == i]) for i, c in enumerate(CLASSES)},
+        "parts": rotation_summary(part_err, curve_step=1.0),
+        "objects": rotation_summary(obj_err, curve_step=1.0),
+        "per_class": {c: rotation_summary(part_err[part_class == i], curve_step=1.0) for i, c in enumerate(CLASSES)},
     }
 
 
@@ -271,7 +250,7 @@ def evaluate_frames(model_path: str | Path, frames_dir: str | Path, out_dir: str
         if truth is None:
             continue
         request = load_request(files)
-        response = perceiver.perceive(decode_frame(request), request.options.get("objects"))
+        response = perceiver.perceive(encoded_frame(request))
         pairs.append((truth, response))
         names.append(files.name)
     if not pairs:
