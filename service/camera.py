@@ -73,11 +73,3 @@ def _representable(z: np.ndarray, fx: np.float32, fy: np.float32, span_px: float
         return False
     z_max = float(np.nanmax(z, initial=0.0)) if z.size else 0.0
     return z_max * max(span_px, 1.0) / min(float(fx), float(fy)) * 2 <= _FLOAT32_MAX
-
-
-def project(points: np.ndarray, intrinsics: Intrinsics) -> np.ndarray:
-    """Camera-frame points (..., 3) in metres -> pixel coordinates (..., 2) as (u, v)."""
-    z = points[..., 2]
-    u = intrinsics.fx * points[..., 0] / z + intrinsics.cx
-    v = intrinsics.fy * points[..., 1] / z + intrinsics.cy
-    return np.stack([u, v], axis=-1)

@@ -30,6 +30,9 @@ import httpx
 import numpy as np
 from pydantic import ValidationError
 
+from service.errors import FieldError
+from service.imaging import JPEG_SIGNATURE, PNG_SIGNATURE
+from service.options import OPTION_KEYS
 from service.results import PerceptionResponse
 
 #: An image argument: encoded PNG/JPEG bytes, a path to such a file, or an array to encode as PNG.
@@ -45,7 +48,7 @@ DEFAULT_TIMEOUT_S = 30.0
 _IMAGE_FIELDS = ("rgb", "depth", "segments")
 
 
-class PerceptionError(Exception):
+class PerceptionError(FieldError):
     """The service refused or failed a request.
 
     ``status``: HTTP status, None when no answer came (connection error, timeout). ``field``: the request field
@@ -53,11 +56,12 @@ class PerceptionError(Exception):
     """
 
     def __init__(self, status: int | None, field: str | None, message: str):
-        where = f" [{field}]" if field else ""
-        super().__init__(f"{status if status is not None else 'no answer'}{where}: {message}")
-        self.status = status
-        self.field = field
-        self.message = message
+        super().__init__(field, message)
+        self.status = status  # type: ignore[assignment]
+
+    def __str__(self) -> str:
+        where = f" [{self.field}]" if self.field else ""
+        return f"{self.status if self.status is not None else 'no answer'}{where}: {self.message}"
 
     def to_dict(self) -> dict[str, Any]:
         """``{"status", "field", "message"}``, the error record the batch client writes."""
@@ -94,28 +98,26 @@ def encode_image(image: ImageInput, field: str) -> bytes:
 
 
 def _content_type(data: bytes) -> str:
-    if data.startswith(b"\x89PNG"):
+    if data.startswith(PNG_SIGNATURE):
         return "image/png"
-    if data.startswith(b"\xff\xd8"):
+    if data.startswith(JPEG_SIGNATURE):
         return "image/jpeg"
+    if data.startswith(b"\x93NUMPY"):
+        return "application/x-npy"
     return "application/octet-stream"
 
 
-def build_options(
-    fx: float | None = None,
-    fy: float | None = None,
-    cx: float | None = None,
-    cy: float | None = None,
-    depth_scale: float | None = None,
-    objects: Sequence[Sequence[int]] | None = None,
-    top_k: int | None = None,
-) -> dict[str, Any]:
-    """The ``options`` JSON of a request; options left None are omitted (the server's defaults apply)."""
-    values = {"fx": fx, "fy": fy, "cx": cx, "cy": cy, "depth_scale": depth_scale, "top_k": top_k}
-    options: dict[str, Any] = {k: v for k, v in values.items() if v is not None}
-    if objects is not None:
-        options["objects"] = [[int(i) for i in group] for group in objects]
-    return options
+def build_options(**options: Any) -> dict[str, Any]:
+    """The ``options`` JSON of a request from :class:`service.options.PerceiveOptions` fields (``fx``, ``fy``,
+    ``cx``, ``cy`` pixels, ``depth_scale``, ``objects``, ``top_k``); options left None are omitted (the server's
+    defaults apply). An unknown name is a TypeError."""
+    unknown = sorted(set(options) - OPTION_KEYS)
+    if unknown:
+        raise TypeError(f"unknown perceive option(s) {unknown}; allowed: {sorted(OPTION_KEYS)}")
+    values: dict[str, Any] = {k: v for k, v in options.items() if v is not None}
+    if "objects" in values:
+        values["objects"] = [[int(i) for i in group] for group in values["objects"]]
+    return values
 
 
 @dataclass(frozen=True)
@@ -161,24 +163,53 @@ def parse_response(response: httpx.Response) -> PerceptionResponse:
         raise PerceptionError(response.status_code, None, f"unexpected response body: {exc}") from exc
 
 
-class _RetryPolicy:
-    """Which failures are retried, and how long to wait before attempt ``attempt + 1`` (seconds)."""
+class _Exchange:
+    """The request logic both clients share (sans I/O): retries and their waits, error answers, the perceive
+    request. A transport sends what it builds and hands each outcome (a response or a transport error) to
+    :meth:`outcome`, which returns the response, raises, or returns the seconds to wait before the next attempt.
+    """
 
-    def __init__(self, retries: int, backoff: float):
+    def __init__(self, url: str, retries: int, backoff: float):
         if retries < 0:
             raise ValueError("retries must be >= 0")
         if backoff < 0:
             raise ValueError("backoff must be >= 0")
+        self.url = url.rstrip("/")
         self.retries = retries
         self.backoff = backoff
 
-    def delay(self, attempt: int, response: httpx.Response | None) -> float:
+    @property
+    def attempts(self) -> range:
+        return range(self.retries + 1)
+
+    def outcome(self, attempt: int, result: httpx.Response | httpx.TransportError) -> httpx.Response | float:
+        """The response to return, or the seconds to wait before attempt ``attempt + 1``; raises when the
+        outcome is final and an error."""
+        last = attempt == self.retries
+        if isinstance(result, httpx.TransportError):
+            if last:
+                raise _transport_error(result, self.url) from result
+            return self._delay(attempt, None)
+        if result.status_code in RETRY_STATUSES and not last:
+            return self._delay(attempt, result)
+        if result.is_error:
+            raise error_from_response(result)
+        return result
+
+    def _delay(self, attempt: int, response: httpx.Response | None) -> float:
         if response is not None and "retry-after" in response.headers:
             try:
                 return min(max(float(response.headers["retry-after"]), 0.0), MAX_RETRY_AFTER_S)
             except ValueError:
                 pass  # an HTTP date: fall back to the exponential delay
         return self.backoff * 2**attempt
+
+    @staticmethod
+    def perceive_request(rgb: ImageInput, depth: ImageInput, segments: ImageInput, options: dict) -> _Request:
+        return _Request.build((rgb, depth, segments), build_options(**options))
+
+    def not_ready(self, timeout_s: float) -> ServiceUnavailable:
+        return ServiceUnavailable(None, None, f"{self.url} not ready after {timeout_s:g} s")
 
 
 def _transport_error(exc: httpx.TransportError, url: str) -> ServiceUnavailable:
@@ -189,6 +220,10 @@ def _transport_error(exc: httpx.TransportError, url: str) -> ServiceUnavailable:
 
 def _timeout(timeout: float | httpx.Timeout) -> httpx.Timeout:
     return timeout if isinstance(timeout, httpx.Timeout) else httpx.Timeout(timeout)
+
+
+def _content(request: _Request | None) -> dict[str, Any]:
+    return {"files": request.files, "data": request.data} if request else {}
 
 
 class PerceptionClient:
@@ -207,8 +242,8 @@ class PerceptionClient:
         transport: httpx.BaseTransport | None = None,
         headers: dict[str, str] | None = None,
     ):
-        self.url = url.rstrip("/")
-        self._policy = _RetryPolicy(retries, backoff)
+        self._exchange = _Exchange(url, retries, backoff)
+        self.url = self._exchange.url
         self._http = httpx.Client(base_url=self.url, timeout=_timeout(timeout), transport=transport, headers=headers)
 
     def __enter__(self) -> PerceptionClient:
@@ -221,41 +256,21 @@ class PerceptionClient:
         self._http.close()
 
     def _send(self, method: str, path: str, request: _Request | None = None) -> httpx.Response:
-        kwargs = {"files": request.files, "data": request.data} if request else {}
-        for attempt in range(self._policy.retries + 1):
-            last = attempt == self._policy.retries
+        for attempt in self._exchange.attempts:
             try:
-                response = self._http.request(method, path, **kwargs)
+                result = self._http.request(method, path, **_content(request))
             except httpx.TransportError as exc:
-                if last:
-                    raise _transport_error(exc, self.url) from exc
-                time.sleep(self._policy.delay(attempt, None))
-                continue
-            if response.status_code in RETRY_STATUSES and not last:
-                time.sleep(self._policy.delay(attempt, response))
-                continue
-            if response.is_error:
-                raise error_from_response(response)
-            return response
+                result = exc
+            outcome = self._exchange.outcome(attempt, result)
+            if isinstance(outcome, httpx.Response):
+                return outcome
+            time.sleep(outcome)
         raise AssertionError("unreachable: the last attempt returns or raises")
 
-    def perceive(
-        self,
-        rgb: ImageInput,
-        depth: ImageInput,
-        segments: ImageInput,
-        *,
-        fx: float | None = None,
-        fy: float | None = None,
-        cx: float | None = None,
-        cy: float | None = None,
-        depth_scale: float | None = None,
-        objects: Sequence[Sequence[int]] | None = None,
-        top_k: int | None = None,
-    ) -> PerceptionResponse:
-        """Part labels, object class and rotation for one frame (see the module docstring for the inputs)."""
-        options = build_options(fx, fy, cx, cy, depth_scale, objects, top_k)
-        request = _Request.build((rgb, depth, segments), options)
+    def perceive(self, rgb: ImageInput, depth: ImageInput, segments: ImageInput, **options: Any) -> PerceptionResponse:
+        """Part labels, object class and rotation for one frame. ``options``: ``fx``, ``fy``, ``cx``, ``cy``
+        (pixels), ``depth_scale``, ``objects``, ``top_k`` (see the module docstring for the images)."""
+        request = self._exchange.perceive_request(rgb, depth, segments, options)
         return parse_response(self._send("POST", "/v1/perceive", request))
 
     def model_info(self) -> dict[str, Any]:
@@ -274,7 +289,7 @@ class PerceptionClient:
         deadline = time.monotonic() + timeout_s
         while not self.ready():
             if time.monotonic() > deadline:
-                raise ServiceUnavailable(None, None, f"{self.url} not ready after {timeout_s:g} s")
+                raise self._exchange.not_ready(timeout_s)
             time.sleep(interval_s)
 
 
@@ -294,8 +309,8 @@ class AsyncPerceptionClient:
         headers: dict[str, str] | None = None,
         max_connections: int = 100,
     ):
-        self.url = url.rstrip("/")
-        self._policy = _RetryPolicy(retries, backoff)
+        self._exchange = _Exchange(url, retries, backoff)
+        self.url = self._exchange.url
         limits = httpx.Limits(max_connections=max_connections, max_keepalive_connections=max_connections)
         self._http = httpx.AsyncClient(
             base_url=self.url, timeout=_timeout(timeout), transport=transport, headers=headers, limits=limits
@@ -311,41 +326,22 @@ class AsyncPerceptionClient:
         await self._http.aclose()
 
     async def _send(self, method: str, path: str, request: _Request | None = None) -> httpx.Response:
-        kwargs = {"files": request.files, "data": request.data} if request else {}
-        for attempt in range(self._policy.retries + 1):
-            last = attempt == self._policy.retries
+        for attempt in self._exchange.attempts:
             try:
-                response = await self._http.request(method, path, **kwargs)
+                result = await self._http.request(method, path, **_content(request))
             except httpx.TransportError as exc:
-                if last:
-                    raise _transport_error(exc, self.url) from exc
-                await asyncio.sleep(self._policy.delay(attempt, None))
-                continue
-            if response.status_code in RETRY_STATUSES and not last:
-                await asyncio.sleep(self._policy.delay(attempt, response))
-                continue
-            if response.is_error:
-                raise error_from_response(response)
-            return response
+                result = exc
+            outcome = self._exchange.outcome(attempt, result)
+            if isinstance(outcome, httpx.Response):
+                return outcome
+            await asyncio.sleep(outcome)
         raise AssertionError("unreachable: the last attempt returns or raises")
 
     async def perceive(
-        self,
-        rgb: ImageInput,
-        depth: ImageInput,
-        segments: ImageInput,
-        *,
-        fx: float | None = None,
-        fy: float | None = None,
-        cx: float | None = None,
-        cy: float | None = None,
-        depth_scale: float | None = None,
-        objects: Sequence[Sequence[int]] | None = None,
-        top_k: int | None = None,
+        self, rgb: ImageInput, depth: ImageInput, segments: ImageInput, **options: Any
     ) -> PerceptionResponse:
         """See :meth:`PerceptionClient.perceive`."""
-        options = build_options(fx, fy, cx, cy, depth_scale, objects, top_k)
-        request = _Request.build((rgb, depth, segments), options)
+        request = self._exchange.perceive_request(rgb, depth, segments, options)
         return parse_response(await self._send("POST", "/v1/perceive", request))
 
     async def model_info(self) -> dict[str, Any]:
@@ -364,5 +360,5 @@ class AsyncPerceptionClient:
         deadline = time.monotonic() + timeout_s
         while not await self.ready():
             if time.monotonic() > deadline:
-                raise ServiceUnavailable(None, None, f"{self.url} not ready after {timeout_s:g} s")
+                raise self._exchange.not_ready(timeout_s)
             await asyncio.sleep(interval_s)

@@ -12,6 +12,7 @@ import httpx
 import numpy as np
 import pytest
 
+from service.api.local_server import free_port
 from service.client import (
     AsyncPerceptionClient,
     PerceptionClient,
@@ -191,14 +192,8 @@ def test_connection_errors_are_retried_then_raise_service_unavailable():
     assert len(recorder.requests) == 2 and info.value.status is None
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_a_server_that_is_down():
-    url = f"http://127.0.0.1:{_free_port()}"  # nothing listens there
+    url = f"http://127.0.0.1:{free_port()}"  # nothing listens there
     with PerceptionClient(url, timeout=2, retries=1, backoff=0.01) as client:
         assert client.ready() is False
         with pytest.raises(ServiceUnavailable, match="cannot reach") as info:
@@ -245,7 +240,7 @@ async def test_async_client_retries_503_and_does_not_retry_4xx():
 
 
 async def test_async_client_against_a_down_server():
-    async with AsyncPerceptionClient(f"http://127.0.0.1:{_free_port()}", retries=2, backoff=0.0) as client:
+    async with AsyncPerceptionClient(f"http://127.0.0.1:{free_port()}", retries=2, backoff=0.0) as client:
         assert await client.ready() is False
         with pytest.raises(ServiceUnavailable):
             await client.perceive(*_images())

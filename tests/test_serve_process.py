@@ -4,9 +4,7 @@ metrics summed over several workers."""
 from __future__ import annotations
 
 import json
-import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -16,46 +14,20 @@ from collections import Counter
 import httpx
 import pytest
 
-from service.api.metrics import MULTIPROC_DIR_ENV
+from service.api.local_server import start_server
 from tests.api_fixtures import encode_frame, multipart, synthetic_frame
 from tests.conftest import REPO
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _start(model, *flags: str) -> tuple[subprocess.Popen, str]:
-    """``part-serve`` on a free port, logging at info level, once it answers ready."""
-    port = _free_port()
-    env = {k: v for k, v in os.environ.items() if k != MULTIPROC_DIR_ENV} | {"PART_LOG_LEVEL": "info"}
-    cmd = [sys.executable, "-m", "service.api.cli", "--port", str(port), "--model", str(model), "--threads", "1", *flags]
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stderr=subprocess.PIPE, text=True)
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"{url}/v1/health/ready", timeout=1).status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        assert proc.poll() is None, proc.stderr.read()
-        time.sleep(0.1)
-    else:
-        proc.kill()
-        pytest.fail("part-serve did not become ready")
-    return proc, url
+def _start(model, *flags: str):
+    """``part-serve`` on a free port, logging at info level to a pipe, once it answers ready."""
+    return start_server(model, "--threads", "1", *flags, env={"PART_LOG_LEVEL": "info"}, stderr=subprocess.PIPE)
 
 
 @pytest.fixture
 def server(tiny_model_path):
-    proc, url = _start(tiny_model_path)
-    yield proc, url
-    if proc.poll() is None:
-        proc.kill()
-        proc.wait(10)
+    with _start(tiny_model_path) as started:
+        yield started.process, started.url
 
 
 def test_serves_over_tcp_and_shuts_down_gracefully(server):
@@ -115,14 +87,15 @@ def _sample(text: str, name: str, **labels: str) -> float:
 
 
 def test_metrics_are_summed_over_workers(tiny_model_path):
-    proc, url = _start(tiny_model_path, "--workers", "2")
-    try:
-        for _ in range(40):  # a new connection each, which either worker may accept
-            assert httpx.get(f"{url}/v1/health/live", timeout=10).status_code == 200
-        text = httpx.get(f"{url}/metrics", timeout=10).text
-    finally:
-        proc.send_signal(signal.SIGTERM)
-        proc.wait(30)
+    with _start(tiny_model_path, "--workers", "2") as started:
+        proc, url = started.process, started.url
+        try:
+            for _ in range(40):  # a new connection each, which either worker may accept
+                assert httpx.get(f"{url}/v1/health/live", timeout=10).status_code == 200
+            text = httpx.get(f"{url}/metrics", timeout=10).text
+        finally:
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(30)
     logs = [json.loads(line) for line in proc.stderr.read().splitlines() if line.startswith("{")]
     by_worker = Counter(e["pid"] for e in logs if e["message"] == "request" and e["path"] == "/v1/health/live")
     assert len(by_worker) == 2 and sum(by_worker.values()) == 40, by_worker  # both workers served some

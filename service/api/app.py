@@ -2,17 +2,15 @@
 
 The lifespan loads the model in a worker thread after startup (``/v1/health/ready`` answers 503 until
 it is loaded) and, on shutdown, after uvicorn has finished the in-flight requests, drains the
-micro-batcher and stops the threads. ``python -m service.api.app --write-openapi openapi/openapi.json``
-regenerates the committed OpenAPI document.
+micro-batcher and stops the threads. ``part-serve openapi`` writes the committed OpenAPI
+document (:func:`write_openapi`).
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import json
-import logging.config
 from collections.abc import AsyncIterator, Callable
 from pathlib import Path
 
@@ -21,7 +19,7 @@ from fastapi.openapi.utils import get_openapi
 from fastapi_offline import FastAPIOffline
 
 from service.api.errors import install_error_handlers
-from service.api.json_logging import get_logger, log_config
+from service.api.json_logging import get_logger
 from service.api.middleware import RequestMiddleware
 from service.api.requests import PerceiveJSONRequest
 from service.api.routers import health, page, v1, v2
@@ -143,18 +141,3 @@ def write_openapi(path: str | Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(openapi_document(), indent=2, ensure_ascii=False) + "\n")
     return path
-
-
-def configure_logging(level: str) -> None:
-    logging.config.dictConfig(log_config(level))
-
-
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description="The part-perception app module.")
-    parser.add_argument("--write-openapi", metavar="PATH", required=True, help="write the OpenAPI document to PATH")
-    args = parser.parse_args(argv)
-    print(write_openapi(args.write_openapi))
-
-
-if __name__ == "__main__":
-    main()

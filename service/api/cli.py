@@ -42,7 +42,9 @@ def _settings_parameters() -> list[inspect.Parameter]:
     for name, info in Settings.model_fields.items():
         option = typer.Option(envvar=env_name(name), help=info.description, show_default=True)
         annotation = Annotated[_flag_type(info.annotation), option]
-        params.append(inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info.default, annotation=annotation))
+        params.append(
+            inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=info.default, annotation=annotation)
+        )
     return params
 
 

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Depends, Response
 from fastapi.responses import JSONResponse
 from prometheus_client import CONTENT_TYPE_LATEST
 
 from service.api.descriptions import Liveness, Readiness
-from service.api.state import get_state
+from service.api.state import ServiceState, get_state
 
 router = APIRouter(tags=["health"])
 
@@ -41,8 +41,7 @@ async def live() -> Liveness:
         },
     },
 )
-async def ready(request: Request) -> Readiness | JSONResponse:
-    state = get_state(request)
+async def ready(state: ServiceState = Depends(get_state)) -> Readiness | JSONResponse:
     if state.model is None:
         body = Readiness(status=state.status, detail=state.error)
         return JSONResponse(body.model_dump(), status_code=503)
@@ -55,5 +54,5 @@ async def ready(request: Request) -> Readiness | JSONResponse:
     response_class=Response,
     responses={200: {"content": {CONTENT_TYPE_LATEST.split(";")[0]: {"example": _METRICS_EXAMPLE}}}},
 )
-async def metrics(request: Request) -> Response:
-    return Response(get_state(request).metrics.exposition(), media_type=CONTENT_TYPE_LATEST)
+async def metrics(state: ServiceState = Depends(get_state)) -> Response:
+    return Response(state.metrics.exposition(), media_type=CONTENT_TYPE_LATEST)

@@ -11,15 +11,15 @@ from importlib.metadata import PackageNotFoundError, version
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Depends
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.api.descriptions import TensorMetadata, model_tensors
 from service.api.errors import ErrorResponse, error_example
-from service.api.state import get_state
+from service.api.state import ServiceState, get_state
 from service.crops import CROP_SIZE
-from service.errors import FieldError
+from service.errors import FieldError, OverloadedError
 from service.model import INPUT_NAME, PartModel
 
 router = APIRouter(prefix="/v2", tags=["v2 (KServe Open Inference Protocol)"])
@@ -138,10 +138,10 @@ _INFER_RESPONSE_EXAMPLE = {
 }
 
 
-def _model(request: Request, name: str) -> PartModel:
-    model = get_state(request).model
+def _model(state: ServiceState, name: str) -> PartModel:
+    model = state.model
     if model is None:
-        raise FieldError(None, "the model is still loading", status=503)
+        raise OverloadedError("the model is still loading")
     if name != model.metadata.name:
         raise FieldError("name", f"unknown model {name!r}; this server serves {model.metadata.name!r}", status=404)
     return model
@@ -178,8 +178,8 @@ async def server_live() -> ServerLive:
         503: {"model": ServerReady, "content": {"application/json": {"example": {"ready": False}}}},
     },
 )
-async def server_ready(request: Request) -> ServerReady | JSONResponse:
-    if get_state(request).model is None:
+async def server_ready(state: ServiceState = Depends(get_state)) -> ServerReady | JSONResponse:
+    if state.model is None:
         return JSONResponse({"ready": False}, status_code=503)
     return ServerReady(ready=True)
 
@@ -190,8 +190,8 @@ async def server_ready(request: Request) -> ServerReady | JSONResponse:
     summary="Model metadata",
     responses={200: {"content": {"application/json": {"example": _METADATA_EXAMPLE}}}, **_NOT_FOUND},
 )
-async def model_metadata(request: Request, name: str) -> ModelMetadataV2:
-    model = _model(request, name)
+async def model_metadata(name: str, state: ServiceState = Depends(get_state)) -> ModelMetadataV2:
+    model = _model(state, name)
     inputs, outputs = model_tensors(model)
     return ModelMetadataV2(name=model.metadata.name, versions=[model.metadata.version], inputs=inputs, outputs=outputs)
 
@@ -205,8 +205,8 @@ async def model_metadata(request: Request, name: str) -> ModelMetadataV2:
         **_NOT_FOUND,
     },
 )
-async def model_ready(request: Request, name: str) -> ModelReady:
-    model = _model(request, name)
+async def model_ready(name: str, state: ServiceState = Depends(get_state)) -> ModelReady:
+    model = _model(state, name)
     return ModelReady(name=model.metadata.name, ready=True)
 
 
@@ -260,8 +260,8 @@ def _input_array(tensor: InferInputTensor, channels: int) -> np.ndarray:
         **_NOT_FOUND,
     },
 )
-async def infer(request: Request, name: str, body: InferRequest) -> InferResponse:
-    model = _model(request, name)
+async def infer(name: str, body: InferRequest, state: ServiceState = Depends(get_state)) -> InferResponse:
+    model = _model(state, name)
     meta = model.metadata
     if len(body.inputs) != 1:
         raise FieldError("inputs", f"the model takes exactly one input, got {len(body.inputs)}", status=400)
@@ -270,7 +270,8 @@ async def infer(request: Request, name: str, body: InferRequest) -> InferRespons
         if head not in meta.heads:
             raise FieldError(f"outputs.{k}.name", f"unknown output {head!r}; the model has {meta.heads}", status=400)
     inputs = _input_array(body.inputs[0], len(meta.channels))
-    batch = await get_state(request).batcher.submit(inputs)
+    async with state.admission.admit():
+        batch = await state.batcher.submit(inputs)
     if not all(np.isfinite(batch.outputs[h]).all() for h in wanted):
         raise FieldError("inputs.0.data", "the values are outside the model's numeric range", status=400)
     outputs = [

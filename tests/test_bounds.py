@@ -1,0 +1,163 @@
+"""Bounded work per request (issue 18): segment limits decided from the histogram before any crop, network
+inputs made in chunks, and admission control (a full queue and a passed deadline answer 503 with
+``Retry-After``; readiness is answered all along)."""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from service.admission import Admission
+from service.api.app import create_app
+from service.api.settings import Settings
+from service.errors import FieldError, OverloadedError
+from service.model import PartModel
+from service.pipeline import Frame, Limits, Perceiver
+from tests.api_fixtures import encode_frame, multipart, synthetic_frame
+
+
+def _peak_rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise AssertionError("no VmHWM")
+
+
+def _reset_peak_rss() -> None:
+    Path("/proc/self/clear_refs").write_text("5")  # Linux: the peak RSS (VmHWM) restarts from the current RSS
+
+
+def _blocks(h: int, w: int, side: int) -> np.ndarray:
+    """Segments: one id per ``side`` x ``side`` block (1, 2, ...)."""
+    yy, xx = np.mgrid[0:h, 0:w]
+    return ((yy // side) * (w // side) + xx // side + 1).astype(np.uint16)
+
+
+def _frame(segments: np.ndarray) -> Frame:
+    h, w = segments.shape
+    rgb = synthetic_frame(h, w)["rgb"]
+    grey = rgb[..., 0]
+    depth = np.full((h, w), 1500, np.uint16)
+    return Frame(grey, depth, segments)
+
+
+@pytest.fixture(scope="module")
+def perceiver(tiny_model_path):
+    return Perceiver(PartModel(tiny_model_path, intra_op_threads=1))
+
+
+def test_many_segments_are_refused_before_any_crop(perceiver):
+    frame = _frame(_blocks(480, 640, 4))  # 19,200 segments of 16 pixels: a buggy client's mask
+    _reset_peak_rss()
+    before = _peak_rss_mb()
+    t0 = time.perf_counter()
+    with pytest.raises(FieldError) as info:
+        perceiver.perceive(frame)
+    elapsed = time.perf_counter() - t0
+    assert info.value.field == "segments" and info.value.status == 422
+    assert "19200 segments" in info.value.message and "256" in info.value.message
+    assert elapsed < 1.0
+    assert _peak_rss_mb() - before < 50
+
+
+def test_segments_per_object_are_bounded(perceiver):
+    frame = _frame(_blocks(96, 96, 8))  # 144 segments, all one object by default
+    with pytest.raises(FieldError, match="object 0 has 144 segments, more than the limit of 64 per object"):
+        perceiver.perceive(frame)
+
+
+def test_the_worst_frame_within_the_limits_stays_small(perceiver):
+    segments = _blocks(256, 256, 16)  # 256 segments of 256 px, in four objects of 64
+    objects = [list(range(1 + 64 * k, 65 + 64 * k)) for k in range(4)]
+    _reset_peak_rss()
+    before = _peak_rss_mb()
+    response = perceiver.perceive(_frame(segments), objects=objects)
+    assert sum(p.status == "classified" for o in response.objects for p in o.parts) == 256
+    assert _peak_rss_mb() - before < 100
+
+
+def test_chunked_inputs_give_the_same_answer(tiny_model_path):
+    model = PartModel(tiny_model_path, intra_op_threads=1)
+    frame = _frame(_blocks(64, 64, 8))  # 64 segments, one object
+    small = Perceiver(model, limits=Limits(chunk_parts=5)).perceive(frame)
+    whole = Perceiver(model, limits=Limits(chunk_parts=64)).perceive(frame)
+    assert small.objects == whole.objects
+
+
+async def test_admission_refuses_past_the_queue_and_the_deadline():
+    refused = []
+    gate = Admission(max_in_flight=1, max_queue=1, timeout_ms=50, on_refuse=refused.append)
+    async with gate.admit():
+        waiter = asyncio.create_task(_enter(gate))  # waits for the place, then times out
+        await asyncio.sleep(0.005)
+        with pytest.raises(OverloadedError, match="busy") as info:
+            async with gate.admit():
+                pass
+        assert info.value.status == 503 and info.value.retry_after_s >= 1
+        with pytest.raises(OverloadedError, match="waited more than 50 ms"):
+            await waiter
+    assert refused == ["queue_full", "timeout"]
+    await _enter(gate)  # the place is free again
+    assert gate.in_flight == 0 and gate.waiting == 0
+
+
+async def _enter(gate: Admission) -> None:
+    async with gate.admit():
+        pass
+
+
+@pytest.fixture
+def app(tiny_model_path):
+    settings = Settings(model=tiny_model_path, max_in_flight=1, max_queue=0, request_timeout_ms=100)
+    return create_app(settings, model=PartModel(tiny_model_path, intra_op_threads=1))
+
+
+async def test_full_service_answers_503_with_retry_after_and_stays_ready(app):
+    state = app.state.service
+    transport = httpx.ASGITransport(app=app)
+    async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
+        files = multipart(encode_frame(synthetic_frame()))
+        assert (await client.post("/v1/perceive", **files)).status_code == 200
+        async with state.admission.admit():  # the one place is taken: the next request is refused
+            t0 = time.perf_counter()
+            response = await client.post("/v1/perceive", **files)
+            assert time.perf_counter() - t0 < 0.5
+            assert response.status_code == 503
+            assert int(response.headers["retry-after"]) >= 1
+            assert response.json()["error"]["field"] is None
+            assert "busy" in response.json()["error"]["message"]
+            assert (await client.get("/v1/health/ready")).status_code == 200
+            assert (await client.get("/v1/health/live")).status_code == 200
+        metrics = (await client.get("/metrics")).text
+        assert 'part_requests_refused_total{reason="queue_full"} 1.0' in metrics
+
+
+async def test_a_request_past_its_deadline_answers_503(tiny_model_path):
+    settings = Settings(model=tiny_model_path, max_in_flight=1, max_queue=4, request_timeout_ms=50)
+    app = create_app(settings, model=PartModel(tiny_model_path, intra_op_threads=1))
+    transport = httpx.ASGITransport(app=app)
+    async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
+        async with app.state.service.admission.admit():
+            response = await client.post("/v1/perceive", **multipart(encode_frame(synthetic_frame())))
+        assert response.status_code == 503 and "waited more than 50 ms" in response.json()["error"]["message"]
+        assert "retry-after" in response.headers
+        metrics = (await client.get("/metrics")).text
+        assert 'part_requests_refused_total{reason="timeout"} 1.0' in metrics
+
+
+def test_many_segments_over_http_answer_422_naming_segments(app):
+    from fastapi.testclient import TestClient
+
+    frame = synthetic_frame(480, 640)
+    frame["segments"] = _blocks(480, 640, 4)
+    with TestClient(app) as client:
+        t0 = time.perf_counter()
+        response = client.post("/v1/perceive", **multipart(encode_frame(frame)))
+        assert time.perf_counter() - t0 < 2.0
+    assert response.status_code == 422
+    assert response.json()["error"]["field"] == "segments"
