@@ -19,8 +19,8 @@ sys.path.insert(0, str(REPO))
 
 from PIL import Image  # noqa: E402
 
+from service.api.local_server import start_server  # noqa: E402
 from tests.browser import chromium  # noqa: E402
-from tests.test_serve_process import _start  # noqa: E402
 
 
 def main() -> None:
@@ -30,21 +30,16 @@ def main() -> None:
     parser.add_argument("--out", default=str(REPO / "docs" / "page.png"))
     parser.add_argument("--width", type=int, default=1280)
     args = parser.parse_args()
-    proc, url = _start(args.model)
-    try:
-        with chromium() as browser:
-            page = browser.new_page(viewport={"width": args.width, "height": 800})
-            page.goto(url + "/")
-            page.wait_for_function("document.getElementById('model-info').textContent.includes('inputs')")
-            page.select_option("#sample", args.sample)
-            page.wait_for_function("document.getElementById('options').value.includes('depth_scale')")
-            page.click("#send-sample")
-            page.wait_for_selector("#objects .object", timeout=30_000)
-            answer = json.loads(page.text_content("#raw-json"))
-            page.screenshot(path=args.out, full_page=True)
-    finally:
-        proc.kill()
-        proc.wait(10)
+    with start_server(args.model) as server, chromium() as browser:
+        page = browser.new_page(viewport={"width": args.width, "height": 800})
+        page.goto(server.url + "/")
+        page.wait_for_function("document.getElementById('model-info').textContent.includes('inputs')")
+        page.select_option("#sample", args.sample)
+        page.wait_for_function("document.getElementById('options').value.includes('depth_scale')")
+        page.click("#send-sample")
+        page.wait_for_selector("#objects .object", timeout=30_000)
+        answer = json.loads(page.text_content("#raw-json"))
+        page.screenshot(path=args.out, full_page=True)
     # 256 colours keep the committed picture small (the page is flat colours and one grey frame)
     Image.open(args.out).convert("RGB").quantize(256, method=Image.Quantize.MEDIANCUT).save(args.out, optimize=True)
     for k, obj in enumerate(answer["objects"]):

@@ -8,9 +8,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
+from service.api.local_server import start_server
 from service.api.settings import Settings
 from tests.browser import chromium
-from tests.test_serve_process import _start
 
 
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])
@@ -29,30 +29,33 @@ def test_docs_reference_only_local_urls_that_answer(path):
 
 @pytest.fixture(scope="module")
 def url(tiny_model_path):
-    proc, url = _start(tiny_model_path)
-    yield url
-    proc.kill()
-    proc.wait(10)
+    with start_server(tiny_model_path, "--threads", "1") as server:
+        yield server.url
+
+
+@pytest.fixture(scope="module")
+def browser():
+    with chromium() as browser:
+        yield browser
 
 
 @pytest.mark.parametrize(("path", "rendered"), [("/docs", ".swagger-ui .info .title"), ("/redoc", ".api-info h1")])
-def test_docs_render_in_a_browser_without_network(url, path, rendered):
-    with chromium() as browser:
-        context = browser.new_context()
-        outside: list[str] = []
+def test_docs_render_in_a_browser_without_network(browser, url, path, rendered):
+    context = browser.new_context()
+    outside: list[str] = []
 
-        def route(r):
-            if r.request.url.startswith(url) or r.request.url.startswith("data:"):
-                r.continue_()
-            else:
-                outside.append(r.request.url)
-                r.abort()
+    def route(r):
+        if r.request.url.startswith(url) or r.request.url.startswith("data:"):
+            r.continue_()
+        else:
+            outside.append(r.request.url)
+            r.abort()
 
-        context.route("**/*", route)  # the network beyond the service is cut off
-        page = context.new_page()
-        page.goto(url + path)
-        page.wait_for_selector(rendered, timeout=15_000)
-        assert "Part perception" in page.text_content(rendered)
-        # ReDoc's bundle links its "API docs by Redocly" logo to a CDN image; offline only that picture is missing
-        assert not [u for u in outside if not u.endswith("redoc.ly/redoc/logo-mini.svg")], outside
-        context.close()
+    context.route("**/*", route)  # the network beyond the service is cut off
+    page = context.new_page()
+    page.goto(url + path)
+    page.wait_for_selector(rendered, timeout=15_000)
+    assert "Part perception" in page.text_content(rendered)
+    # ReDoc's bundle links its "API docs by Redocly" logo to a CDN image; offline only that picture is missing
+    assert not [u for u in outside if not u.endswith("redoc.ly/redoc/logo-mini.svg")], outside
+    context.close()

@@ -7,17 +7,15 @@ import json
 import httpx
 import pytest
 
+from service.api.local_server import start_server
 from tests.browser import chromium
 from tests.conftest import SAMPLE_FRAMES
-from tests.test_serve_process import _start
 
 
 @pytest.fixture(scope="module")
 def url(tiny_model_path):
-    proc, url = _start(tiny_model_path)
-    yield url
-    proc.kill()
-    proc.wait(10)
+    with start_server(tiny_model_path, "--threads", "1") as server:
+        yield server.url
 
 
 @pytest.fixture(scope="module")
