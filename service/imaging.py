@@ -25,8 +25,9 @@ NPY_SIGNATURE = b"\x93NUMPY"
 NPY_MEDIA_TYPE = "application/x-npy"
 #: Longest ``.npy`` header read (numpy's own default limit), in bytes.
 NPY_MAX_HEADER = 10_000
-#: Largest image decoded by default (width x height pixels); the service's ``--max-pixels``.
-MAX_PIXELS = 4096 * 4096
+#: Largest image decoded by default (width x height pixels); the service's ``--max-pixels``. RGB-D sensors give
+#: up to 1920x1080; 2048x2048 keeps the largest request within 1 s and 500 MB (benchmarks/bench_hostile.py).
+MAX_PIXELS = 2048 * 2048
 #: JPEG start-of-frame markers (baseline, progressive, lossless, ...); 0xC4, 0xC8, 0xCC are not frames.
 _JPEG_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 #: JPEG markers that carry no length field.

@@ -25,6 +25,7 @@ from service.api.requests import PerceiveJSONRequest
 from service.api.routers import health, page, v1, v2
 from service.api.settings import Settings
 from service.api.state import ServiceState
+from service.memory import trim
 from service.model import ModelError, PartModel
 
 TITLE = "Part perception"
@@ -53,6 +54,18 @@ async def _load(state: ServiceState, loader: ModelLoader) -> None:
         return
     state.set_model(model)
     _log.info("model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version})
+
+
+async def _trim_when_idle(state: ServiceState, every_s: float = 0.5) -> None:
+    """After requests were served, once nothing is in flight or waiting, give freed memory back to the OS
+    (:func:`service.memory.trim`), so that RSS comes back near its idle level after a burst."""
+    trimmed_at = state.served
+    while True:
+        await asyncio.sleep(every_s)
+        admission = state.admission
+        if state.served != trimmed_at and admission.in_flight == 0 and admission.waiting == 0:
+            trimmed_at = state.served
+            await asyncio.to_thread(trim)
 
 
 def _validation_errors_as_400(schema: dict) -> None:
@@ -105,7 +118,9 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         loading = asyncio.create_task(_load(state, loader)) if state.model is None else None
+        trimming = asyncio.create_task(_trim_when_idle(state))
         yield
+        trimming.cancel()
         if loading is not None and not loading.done():
             loading.cancel()
         await asyncio.to_thread(state.close)

@@ -50,7 +50,7 @@ ERROR_RESPONSES: dict[int | str, dict] = {
         "description": "Body or image too large.",
         "content": {
             "application/json": {
-                "example": error_example("rgb", "has 8000x8000 pixels, more than the limit of 16777216")
+                "example": error_example("rgb", "has 8000x8000 pixels, more than the limit of 4194304")
             }
         },
     },

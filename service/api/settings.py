@@ -42,7 +42,9 @@ class Settings(BaseModel):
         description="Longest wait for more requests to join a batch, milliseconds.",
     )
     max_body_mb: float = Field(default=20.0, gt=0, le=1024, description="Largest request body, megabytes.")
-    max_pixels: int = Field(default=MAX_PIXELS, ge=1, description="Largest image, pixels (width x height).")
+    max_pixels: int = Field(
+        default=MAX_PIXELS, ge=1, description="Largest image, pixels (width x height); 1920x1080 sensors fit."
+    )
     max_segments: int = Field(
         default=Limits.max_segments, ge=1, le=65535, description="Most segments in one frame (more: 422)."
     )

@@ -31,6 +31,7 @@ class ServiceState:
     status: str = "loading"
     error: str | None = None
     perceiver: Perceiver | None = None
+    served: int = 0  # perceive requests answered (any status), for the idle memory trim
     _batcher: MicroBatcher | None = None
     _executor: ThreadPoolExecutor | None = None
 

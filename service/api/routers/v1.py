@@ -187,11 +187,14 @@ async def perceive(
 ) -> PerceptionResponse:
     arrived = time.perf_counter()
     async with state.admission.admit(arrived):
-        t0 = time.perf_counter()
-        encoded = await _read_request(request, state)
-        receive_ms = (time.perf_counter() - t0) * 1000
-        with state.batcher.announce():  # a batch about to run may wait for this request's parts
-            response = await perceiver.perceive_async(encoded, state.predict, state.offload)
+        try:
+            t0 = time.perf_counter()
+            encoded = await _read_request(request, state)
+            receive_ms = (time.perf_counter() - t0) * 1000
+            with state.batcher.announce():  # a batch about to run may wait for this request's parts
+                response = await perceiver.perceive_async(encoded, state.predict, state.offload)
+        finally:
+            state.served += 1
     response.timings_ms = {"receive": receive_ms, **response.timings_ms}
     response.timings_ms["total"] = (time.perf_counter() - arrived) * 1000
     return response
