@@ -5,6 +5,7 @@ into temporary directories and extrapolates to the paper-sized dataset (25,000 t
 1000 test scenes). Mesh building and worker start-up are included, as in a real run.
 
     python benchmarks/bench_generate.py --scenes 160
+    python benchmarks/bench_generate.py --scenes-kind room --scenes 100 --workers 1   # room scenes (training.rooms)
 """
 
 from __future__ import annotations
@@ -26,9 +27,10 @@ def _cpu_seconds() -> float:
     return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
-def measure(scenes: int, workers: int, shard_size: int) -> tuple[float, float]:
+def measure(scenes: int, workers: int, shard_size: int, scenes_kind: str = "single") -> tuple[float, float]:
     """(scenes per wall-clock second, CPU seconds per scene)."""
-    settings = Settings(seed=0, counts={"train": scenes, "val": 0, "test": 0}, shard_size=shard_size)
+    counts = {"train": scenes, "val": 0, "test": 0}
+    settings = Settings(seed=0, counts=counts, shard_size=shard_size, scenes_kind=scenes_kind)
     with tempfile.TemporaryDirectory() as out:
         start, cpu = time.perf_counter(), _cpu_seconds()
         generate(out, settings, workers=workers, progress=False)
@@ -40,12 +42,13 @@ def main() -> None:
     parser.add_argument("--scenes", type=int, default=160, help="training scenes per measurement")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--shard-size", type=int, default=20)
+    parser.add_argument("--scenes-kind", choices=("single", "room"), default="single")
     args = parser.parse_args()
     print(f"load average before: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     for workers in args.workers:
-        rate, cpu = measure(args.scenes, workers, args.shard_size)
+        rate, cpu = measure(args.scenes, workers, args.shard_size, args.scenes_kind)
         print(
-            f"workers={workers}: {rate:5.1f} scenes/s wall ({cpu * 1000:.0f} ms CPU per scene); "
+            f"{args.scenes_kind} workers={workers}: {rate:5.1f} scenes/s wall ({cpu * 1000:.0f} ms CPU per scene); "
             f"25,000 train scenes in {25_000 / rate / 60:5.1f} min; "
             f"whole paper dataset ({PAPER_TOTAL} scenes) in {PAPER_TOTAL / rate / 60:5.1f} min"
         )

@@ -14,6 +14,8 @@ Layout of a dataset directory ``DIR``:
   resolution), ``scene_class`` (S,) int16, ``scene_rotation`` (S,) float32 degrees, ``scene_instance``
   (S,) str, ``scene_seed`` (S,) int64. Written atomically (temp file + rename) and byte-identical
   for the same settings whatever the number of workers or the sharding.
+- Room scenes (``Settings.scenes_kind = "room"``, ``training.rooms``): one shard row per segmented object
+  plus ``object_*`` and ``part_class`` arrays; frames add ``objects`` and per-pixel truth (docs/conventions.md).
 - ``DIR/settings.json``: the generator settings (a resumed or sharded run must use the same ones).
 - ``DIR/manifest.json``: written once every shard exists: version, seed, counts, instances per
   split, settings, shard list and ``data_hash`` (sha256 over the shard files in order).

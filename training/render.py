@@ -508,29 +508,33 @@ def render_room(objects: list[Placed], view: RoomView) -> RoomFrame:
     R, cam = pose[:3, :3], pose[:3, 3]
     light = np.asarray(view.light_direction, dtype=np.float64)
     us, vs, ray_len = _pixel_rays(intr, w, h)
-    d_world = [(R[i, 0] * us[None, :] + R[i, 1] * vs[:, None] + R[i, 2]).astype(np.float32) for i in range(3)]
+    Rf = R.astype(np.float32)
 
-    # Background: the nearest of the floor and the walls (the camera is inside the room).
-    t_bg = np.full((h, w), np.inf, dtype=np.float32)
+    def world_component(v: np.ndarray) -> np.ndarray:
+        """(H, W) float32 ``v . (R @ (u', v', 1))`` for every pixel (a world direction component)."""
+        a = v @ Rf
+        return a[0] * us[None, :] + a[1] * vs[:, None] + a[2]
+
+    # Background: the nearest of the floor and the walls (the camera is inside the room). ``dn``: the
+    # view ray's component along the hit surface's normal (for the incidence angle).
     surface = np.zeros((h, w), dtype=np.int8)  # 0 floor, i + 1 wall i
+    dn_bg = world_component(np.array([0, 0, 1], np.float32))
     with np.errstate(divide="ignore", invalid="ignore"):
-        t_floor = np.where(d_world[2] < 0, np.float32(-cam[2]) / d_world[2], np.float32(np.inf))
-        t_bg = np.minimum(t_bg, t_floor)
+        t_bg = np.where(dn_bg < 0, np.float32(-cam[2]) / dn_bg, np.float32(np.inf))
         for i, wall in enumerate(view.walls):
             n = np.asarray(wall.normal, dtype=np.float32)
-            dn = n[0] * d_world[0] + n[1] * d_world[1] + n[2] * d_world[2]
+            dn = world_component(n)
             t_wall = np.where(dn > 0, np.float32(wall.offset - n @ cam) / dn, np.float32(np.inf))
             nearer = t_wall < t_bg
             surface[nearer] = i + 1
             t_bg = np.where(nearer, t_wall, t_bg)
+            dn_bg = np.where(nearer, dn, dn_bg)
     background = t_bg <= MAX_CLEAN_DEPTH_M
     # Outward normals of the background surfaces facing the camera: floor +z, wall -normal.
     normals = np.array([[0.0, 0.0, 1.0]] + [[-c for c in wall.normal] for wall in view.walls])
     albedos = np.array([view.ground_albedo] + [wall.albedo for wall in view.walls], dtype=np.float32)
-    n_bg = normals[surface]
-    cos_d = np.abs(sum(n_bg[..., i] * d_world[i] for i in range(3))) / ray_len
     depth_m = np.where(background, t_bg, np.float32(0.0))
-    cos_inc = np.where(background, cos_d, np.float32(0.0)).astype(np.float32)
+    cos_inc = np.where(background, np.abs(dn_bg) / ray_len, np.float32(0.0))
     n_dot_l_bg = np.clip(normals @ light, 0.0, None).astype(np.float32)
     radiance = np.full((h, w), view.background_intensity, dtype=np.float32)
     lit_level = albedos * (view.ambient + view.light_strength * n_dot_l_bg)
