@@ -103,6 +103,8 @@ def generate(
         manifest = data_engine.finalize(out)
         typer.echo(f"manifest written: {manifest['counts']} data_hash {manifest['data_hash']}")
         return
+    if scenes_kind not in data_engine.SCENES_KINDS:
+        _fail(f"--scenes-kind must be one of {', '.join(data_engine.SCENES_KINDS)}, got {scenes_kind!r}", code=2)
     counts = data_engine.default_counts(scenes)
     if test_scenes is not None:
         counts["test"] = test_scenes
