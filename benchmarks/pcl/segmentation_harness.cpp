@@ -54,10 +54,21 @@ static std::vector<std::int32_t> segment_objects(const pcl::PointCloud<PointT>::
   auto comparator = std::make_shared<pcl::EuclideanClusterComparator<PointT, pcl::Label>>();
   comparator->setInputCloud(cloud);
   comparator->setLabels(labels);
-  auto exclude = std::make_shared<std::set<std::uint32_t>>();
+  // PCL 1.13's EuclideanClusterComparator::compare joins two points only when both labels ARE in the
+  // "exclude" set (the test is inverted in this release), so the set passed is every label but the planes'.
+  std::set<std::uint32_t> planes;
   for (std::size_t i = 0; i < label_indices.size(); ++i)
-    if (label_indices[i].indices.size() > 10000) exclude->insert(static_cast<std::uint32_t>(i));
+    if (label_indices[i].indices.size() > 10000) planes.insert(static_cast<std::uint32_t>(i));
+  auto exclude = std::make_shared<std::set<std::uint32_t>>();
+  for (const auto& l : *labels)
+    if (!planes.count(l.label)) exclude->insert(l.label);
   comparator->setExcludeLabels(exclude);
+  if (std::getenv("HARNESS_DEBUG")) {
+    std::size_t on_planes = 0;
+    for (const auto l : planes) on_planes += label_indices[l].indices.size();
+    std::fprintf(stderr, "%zu planar regions, %zu labels, %zu planes, %zu points on them\n", regions.size(),
+                 label_indices.size(), planes.size(), on_planes);
+  }
   comparator->setDistanceThreshold(0.01f, false);
   pcl::PointCloud<pcl::Label> cluster_labels;
   std::vector<pcl::PointIndices> clusters;

@@ -20,6 +20,7 @@ import cv2
 import numpy as np
 
 from service.camera import Intrinsics
+from service.errors import FieldError
 from service.segmentation.objects import find_objects
 from service.segmentation.params import SegmenterParams
 from service.segmentation.parts import split_parts
@@ -59,7 +60,7 @@ def segment_frame(
     """Segment one frame. ``depth_m``: (H, W) float camera-frame depth in metres, NaN or <= 0 = no reading.
 
     ``intensity`` (H, W) is accepted for callers that have it and checked for shape; the segmentation is
-    geometric and does not use it. Raises ``service.pipeline.FrameError`` naming ``depth`` for a depth
+    geometric and does not use it. Raises ``service.errors.FieldError`` naming ``depth`` for a depth
     image that is not 2-D, too small, or has no valid reading (the API answers 422).
     """
     start = time.perf_counter()
@@ -89,9 +90,7 @@ def segment_frame(
 
 
 def _frame_error(field_name: str, message: str):
-    from service.pipeline import FrameError  # here: the pipeline imports this package
-
-    raise FrameError(field_name, message)
+    raise FieldError(field_name, message)
 
 
 def _check_depth(depth_m: np.ndarray, params: SegmenterParams) -> np.ndarray:
@@ -130,13 +129,13 @@ def _to_pixels(patch_segments: np.ndarray, grid: PatchGrid, z: np.ndarray, s: in
         labels[take] = _shift(labels, dr, dc, 0)[take]
         jump[take] = _shift(jump, dr, dc, np.float32(0))[take]
         depth[take] = near[take]
-    depth[labels == 0] = 0
+    unlabelled = labels == 0
+    low = np.where(unlabelled, np.float32(-1), depth - jump)  # no depth lies in [-1, -2]
+    high = np.where(unlabelled, np.float32(-2), depth + jump)
     rows, cols = labels.shape
-    zc = z[: rows * s, : cols * s]
-    keep = cv2.compare(cv2.absdiff(zc, _up(depth, s)), _up(jump, s), cv2.CMP_LE)
-    keep &= cv2.compare(zc, 0, cv2.CMP_GT)
+    keep = cv2.inRange(z[: rows * s, : cols * s], _up(low, s), _up(high, s))
     out = np.zeros(z.shape, dtype=np.uint16)
-    out[: rows * s, : cols * s] = cv2.bitwise_and(_up(labels, s), _up(labels, s), mask=keep)
+    cv2.copyTo(_up(labels, s), keep, out[: rows * s, : cols * s])
     return out
 
 

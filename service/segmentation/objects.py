@@ -1,7 +1,7 @@
 """Objects: connected regions of patches off the support planes, split where depth jumps.
 
 Rules for what is not an object (sizes in full-resolution pixels):
-- fewer than ``min_object_px`` pixels;
+- fewer than ``min_object_px`` pixels (after the joins below, which smaller fragments may take part in);
 - touching the frame's outline while most of its patches lie near a support plane (a rim of floor or
   table the plane fit missed), or touching it while thinner than ``sliver_width_px`` (a sliver of wall).
 
@@ -35,7 +35,8 @@ def find_objects(
         return 0, labels
     ids = labels.ravel()
     pixels = np.bincount(ids, weights=grid.pixel_count.ravel(), minlength=count + 1)
-    keep = pixels >= params.min_object_px
+    # Fragments from min_part_px up may join an object (then count with it); the rest must be objects.
+    keep = pixels >= min(params.min_part_px, params.min_object_px)
     keep[0] = False
     touches = np.bincount(ids, weights=outline.ravel(), minlength=count + 1) > 0
     if planes and touches[keep].any():
@@ -49,6 +50,8 @@ def find_objects(
     mapping = np.where(keep, np.arange(count + 1), 0)
     if planes:
         mapping = _join_occluded(grid, labels, mapping, pixels, planes[0], params)
+    joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
+    mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
 
 
@@ -80,18 +83,18 @@ def _thickness_px(labels: np.ndarray, count: int, patch_px: int) -> np.ndarray:
 
 
 def _neighbour_pairs(labels: np.ndarray, reach: int) -> set[tuple[int, int]]:
-    """Unordered pairs (a < b) of different object ids within ``reach`` patches of each other."""
+    """Unordered pairs (a < b) of different object ids within ``reach`` patches of each other (the largest
+    and the smallest id in each patch's window, paired with the patch's own id)."""
+    kernel = np.ones((2 * reach + 1, 2 * reach + 1), np.uint8)
+    ids = labels.astype(np.float32)  # exact below 2^24
+    largest = cv2.dilate(ids, kernel)
+    smallest = cv2.erode(np.where(labels > 0, ids, np.float32(np.inf)), kernel)
     pairs = set()
-    rows, cols = labels.shape
-    for dr in range(0, reach + 1):
-        for dc in range(-reach, reach + 1):
-            if (dr, dc) <= (0, 0):
-                continue
-            a = labels[: rows - dr, max(-dc, 0) : cols - max(dc, 0)]
-            b = labels[dr:, max(dc, 0) : cols - max(-dc, 0) or None][:, : a.shape[1]]
-            keep = (a != b) & (a > 0) & (b > 0)
-            lo, hi = np.minimum(a[keep], b[keep]), np.maximum(a[keep], b[keep])
-            pairs.update(zip(lo.tolist(), hi.tolist(), strict=True))
+    for other in (largest, smallest):
+        keep = (labels > 0) & (other != ids) & np.isfinite(other)
+        a, b = labels[keep], other[keep].astype(np.int64)
+        keys = np.unique(np.minimum(a, b) * (1 << 32) + np.maximum(a, b))
+        pairs.update(zip((keys >> 32).tolist(), (keys & 0xFFFFFFFF).tolist(), strict=True))
     return pairs
 
 
@@ -104,7 +107,7 @@ def _join_occluded(
     for a, b in _neighbour_pairs(labels, 2):
         if mapping[a] and mapping[b]:
             fragment, host = (a, b) if pixels[a] < pixels[b] else (b, a)
-            if pixels[fragment] <= params.join_max_size_ratio * pixels[host]:
+            if pixels[fragment] <= params.join_max_size_ratio * pixels[host] and pixels[host] >= params.min_object_px:
                 candidates.append((fragment, host))
     if not candidates:
         return mapping

@@ -53,15 +53,17 @@ class SegmenterParams:
     join_margin_m: float = 0.05
     #: ... by at least this share of its patches, and it has at most this share of the object's size.
     join_inside_fraction: float = 0.8
-    join_max_size_ratio: float = 0.5
+    join_max_size_ratio: float = 1.0
 
     #: Parts: neighbouring patches meet convexly when (n_i - n_j).(x_i - x_j) > 0 or their normals differ
     #: by less than this angle (LCCP's concavity tolerance); concave pairs are cut.
-    concavity_tolerance_deg: float = 10.0
+    concavity_tolerance_deg: float = 8.0
     #: Convexity is tested between patches this many patches apart (1 = neighbours).
-    convexity_stride_patches: int = 1
+    convexity_stride_patches: int = 2
     #: Parts smaller than this (pixels) merge into the neighbour they share the longest border with.
     min_part_px: int = 150
+    #: ... and so do strips thinner than this on average (pixels area over the longer side of their box).
+    min_part_thickness_px: float = 8.0
     #: Bounds: at most this many parts per object and segments per frame (smallest merged/dropped first).
     max_parts_per_object: int = 24
     max_segments: int = 256

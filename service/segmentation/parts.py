@@ -6,7 +6,8 @@ normals n_i, n_j (towards the camera, i.e. out of the surface) meet convexly whe
 The link between neighbouring patches is tested on the patches ``convexity_stride_patches`` apart across
 it (a wider stride sees a rounded joint as the bend it is); concave links are cut and the parts are the
 connected pieces of each object. Pieces smaller than ``min_part_px`` merge into the neighbour they share
-the longest border with, and so do the smallest pieces of an object beyond ``max_parts_per_object``.
+the longest border with, and so do strips thinner than ``min_part_thickness_px`` on average (area over the
+longer side of their bounding box) and the smallest pieces of an object beyond ``max_parts_per_object``.
 """
 
 from __future__ import annotations
@@ -17,26 +18,29 @@ import numpy as np
 
 from service.segmentation.graph import border_lengths, components
 from service.segmentation.params import SegmenterParams
-from service.segmentation.patches import PatchGrid
+from service.segmentation.patches import PatchGrid, patch_normals
 
 
-def concave_links(grid: PatchGrid, params: SegmenterParams) -> tuple[np.ndarray, np.ndarray]:
-    """(R, C - 1) and (R - 1, C) bool: links whose two sides meet concavely (False where unknown)."""
+def concave_links(
+    points: np.ndarray, normals: np.ndarray, has_normal: np.ndarray, params: SegmenterParams
+) -> tuple[np.ndarray, np.ndarray]:
+    """(R, C - 1) and (R - 1, C) bool: links whose two sides meet concavely (False where unknown), from
+    patch centroids and normals (R, C, 3) and where the normals are defined (R, C)."""
     stride = params.convexity_stride_patches
     lo, hi = (stride - 1) // 2, stride - 1 - (stride - 1) // 2
     cos_tol = np.float32(np.cos(np.radians(params.concavity_tolerance_deg)))
     out = []
     for axis in (1, 0):
-        n = grid.points.shape[axis]
+        n = points.shape[axis]
         # Link k joins patch k and k + 1 along the axis; it is judged on patches k - lo and k + 1 + hi.
-        concave = np.zeros(_shape_minus_one(grid.valid.shape, axis), dtype=bool)
+        concave = np.zeros(_shape_minus_one(has_normal.shape, axis), dtype=bool)
         first, last = lo, n - 1 - hi  # links k in [first, last) have both judged patches in the grid
         if last > first:
             a = _take(slice(first - lo, last - lo), axis)
             b = _take(slice(first + 1 + hi, last + 1 + hi), axis)
-            na, nb = grid.normals[a], grid.normals[b]
-            xa, xb = grid.points[a], grid.points[b]
-            known = grid.has_normal[a] & grid.has_normal[b]
+            na, nb = normals[a], normals[b]
+            xa, xb = points[a], points[b]
+            known = has_normal[a] & has_normal[b]
             bent = np.einsum("...i,...i->...", na, nb) < cos_tol
             inward = np.einsum("...i,...i->...", na - nb, xa - xb) < 0
             concave[_take(slice(first, last), axis)] = known & bent & inward
@@ -62,15 +66,19 @@ def split_parts(
     """
     same_h = (objects[:, :-1] == objects[:, 1:]) & (objects[:, :-1] > 0)
     same_v = (objects[:-1] == objects[1:]) & (objects[:-1] > 0)
-    concave_h, concave_v = concave_links(grid, params)
+    # Normals of an object's patches from its own patches only (not bent by the floor it stands on).
+    link_h, link_v = grid.link_h & same_h, grid.link_v & same_v
+    normals, has_normal = patch_normals(grid.points, link_h, link_v, params.normal_window_patches)
+    concave_h, concave_v = concave_links(grid.points, normals, has_normal, params)
     nodes = objects > 0
-    _, pieces = components(nodes, grid.link_h & same_h & ~concave_h, grid.link_v & same_v & ~concave_v)
-    n_pieces = int(pieces.max(initial=0))
+    n_pieces, pieces, extent = components(nodes, link_h & ~concave_h, link_v & ~concave_v, with_extent=True)
     sizes = np.bincount(pieces.ravel(), weights=grid.pixel_count.ravel(), minlength=n_pieces + 1)
+    # A thin strip along a cut (a patch row whose normal is halfway round a bend) merges as a small piece.
+    thin = sizes < params.min_part_thickness_px * extent * params.patch_px
     owner = np.zeros(n_pieces + 1, dtype=np.int64)
     owner[pieces.ravel()] = objects.ravel()
     borders = border_lengths(pieces, same_h, same_v)
-    root = _merge_small(sizes, owner, borders, params)
+    root = _merge_small(sizes, owner, borders, thin, params)
     pieces = root[pieces]
 
     object_pixels = np.bincount(objects.ravel(), weights=grid.pixel_count.ravel(), minlength=n_objects + 1)
@@ -99,8 +107,11 @@ def split_parts(
     return mapping[pieces], objects_out
 
 
-def _merge_small(sizes: np.ndarray, owner: np.ndarray, borders: dict, params: SegmenterParams) -> np.ndarray:
-    """Root piece of every piece after merging the small ones and those over the per-object cap."""
+def _merge_small(
+    sizes: np.ndarray, owner: np.ndarray, borders: dict, thin: np.ndarray, params: SegmenterParams
+) -> np.ndarray:
+    """Root piece of every piece after merging the small and ``thin`` ones and those over the per-object cap.
+    Smallest first; a piece that grew by a merge is no longer thin."""
     n = len(sizes)
     parent = np.arange(n)
     size = sizes.astype(np.float64).copy()
@@ -117,11 +128,13 @@ def _merge_small(sizes: np.ndarray, owner: np.ndarray, borders: dict, params: Se
         if parent[k] != k or s != size[k]:
             continue  # merged away, or a stale entry
         obj = owner[k]
-        if (s >= params.min_part_px and count[obj] <= params.max_parts_per_object) or not adjacency[k]:
+        small = s < params.min_part_px or thin[k]
+        if (not small and count[obj] <= params.max_parts_per_object) or not adjacency[k]:
             continue
         target = max(adjacency[k], key=lambda j: (adjacency[k][j], size[j], -j))
         parent[k] = target
         size[target] += size[k]
+        thin[target] = False
         count[obj] -= 1
         for j, length in adjacency[k].items():
             if j == target:

@@ -3,9 +3,10 @@
 A patch is a ``patch_px`` x ``patch_px`` pixel block; patch (r, c) covers pixel rows
 ``[r s, r s + s)`` and columns ``[c s, c s + s)``. Its centroid is the back-projection of the block's
 centre pixel at the block's mean depth (camera frame, metres). A patch is valid when enough of its
-pixels have a reading and its depths do not jump inside it (a block across an object's outline is
-left out rather than averaged into a point that lies on neither surface). Neighbouring valid patches
-connect unless their depths differ by more than the depth-jump threshold ``a + b z^2``.
+pixels have a reading. A block whose depths jump inside it (across an object's outline) is not averaged
+into a point that lies on neither surface: it stands for its nearest surface, at its smallest depth, with
+about half its readings; so thin structures (stems, legs, arms a patch or two wide) stay connected.
+Neighbouring valid patches connect unless their depths differ by more than the depth-jump threshold ``a + b z^2``.
 
 Normals follow PCL's AVERAGE_3D_GRADIENT idea on the patch grid: the cross product of the summed
 connected horizontal and vertical centroid differences over a window of patches, oriented towards the
@@ -63,8 +64,17 @@ def build_patches(depth: np.ndarray, intrinsics: Intrinsics, params: SegmenterPa
         spread = np.sqrt(np.maximum(square_all / share - mean * mean, 0))
     count = np.rint(share * (s * s)).astype(np.int32)
     jump = np.float32(params.depth_jump_a_m) + np.float32(params.depth_jump_b_per_m) * mean * mean
-    # A block across a depth jump has a spread of depths; a quarter of the threshold flags it.
-    ok = (share >= params.min_patch_valid_fraction) & (spread <= 0.25 * jump)
+    enough = share >= params.min_patch_valid_fraction
+    # A block across a depth jump has a spread of depths (a quarter of the threshold flags it): it stands for
+    # its nearest surface, at the block's smallest depth (from the largest inverse depth; x / 0 is 0 in OpenCV).
+    mixed = enough & ~(spread <= 0.25 * jump)
+    if mixed.any():
+        inverse = cv2.dilate(cv2.divide(1.0, filled), np.ones((s, s), np.uint8), anchor=(0, 0))[::s, ::s]
+        with np.errstate(divide="ignore"):
+            mean = np.where(mixed, 1.0 / inverse, mean)
+        count = np.where(mixed, count // 2, count)  # about half its pixels are on the near side
+        jump = np.float32(params.depth_jump_a_m) + np.float32(params.depth_jump_b_per_m) * mean * mean
+    ok = enough & (mean > 0)
     mean = np.where(ok, mean, np.float32(0)).astype(np.float32)
     jump = np.where(ok, jump, np.float32(0)).astype(np.float32)
 
@@ -80,11 +90,13 @@ def build_patches(depth: np.ndarray, intrinsics: Intrinsics, params: SegmenterPa
     link_h = ok[:, :-1] & ok[:, 1:] & (np.abs(mean[:, :-1] - mean[:, 1:]) <= limit_h)
     limit_v = np.minimum(jump[:-1], jump[1:])
     link_v = ok[:-1] & ok[1:] & (np.abs(mean[:-1] - mean[1:]) <= limit_v)
-    normals, has_normal = _normals(points, link_h, link_v, params.normal_window_patches)
+    normals, has_normal = patch_normals(points, link_h, link_v, params.normal_window_patches)
     return PatchGrid(points, normals, ok, has_normal, link_h, link_v, jump, np.where(ok, count, 0))
 
 
-def _normals(points: np.ndarray, link_h: np.ndarray, link_v: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+def patch_normals(
+    points: np.ndarray, link_h: np.ndarray, link_v: np.ndarray, window: int
+) -> tuple[np.ndarray, np.ndarray]:
     """Unit normals (R, C, 3) towards the camera and their mask from connected centroid differences.
 
     The horizontal differences of the links touching a patch's window are summed (and the vertical ones);
@@ -104,10 +116,18 @@ def _normals(points: np.ndarray, link_h: np.ndarray, link_v: np.ndarray, window:
     sum_v = cv2.boxFilter(diff_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
     count_h = cv2.boxFilter(n_h, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
     count_v = cv2.boxFilter(n_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    normals = np.cross(sum_v, sum_h)
-    length = np.linalg.norm(normals, axis=-1)
-    valid = link_h.any() and link_v.any()
-    has = (count_h > 0.5) & (count_v > 0.5) & (length > 0) & valid & (points[..., 2] > 0)
-    facing = np.einsum("rci,rci->rc", normals, points)
-    scale = np.where(has, np.where(facing > 0, -1.0, 1.0) / np.where(has, length, 1), 0).astype(np.float32)
-    return normals * scale[..., None], has
+    ax, ay, az = sum_v[..., 0], sum_v[..., 1], sum_v[..., 2]
+    bx, by, bz = sum_h[..., 0], sum_h[..., 1], sum_h[..., 2]
+    normals = np.empty_like(sum_h)
+    nx, ny, nz = normals[..., 0], normals[..., 1], normals[..., 2]
+    np.subtract(ay * bz, az * by, out=nx)
+    np.subtract(az * bx, ax * bz, out=ny)
+    np.subtract(ax * by, ay * bx, out=nz)
+    length = np.sqrt(nx * nx + ny * ny + nz * nz)
+    facing = nx * points[..., 0] + ny * points[..., 1] + nz * points[..., 2]
+    has = (count_h > 0.5) & (count_v > 0.5) & (length > 0) & (points[..., 2] > 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        scale = np.where(facing > 0, np.float32(-1), np.float32(1)) / length
+    scale[~has] = 0
+    normals *= scale[..., None]
+    return normals, has

@@ -108,8 +108,8 @@ def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> 
 def _fit(points: np.ndarray) -> tuple[np.ndarray, float]:
     """Least-squares plane through ``points`` (N, 3): unit normal towards the camera and offset."""
     centre = points.mean(axis=0, dtype=np.float64)
-    cov = np.cov((points - centre).T.astype(np.float64))
-    _, vectors = np.linalg.eigh(cov)
+    centred = points.astype(np.float64) - centre
+    _, vectors = np.linalg.eigh(centred.T @ centred)
     normal = vectors[:, 0]
     if normal @ centre > 0:
         normal = -normal

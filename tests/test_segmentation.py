@@ -1,0 +1,200 @@
+"""The bottom-up segmenter: synthetic planes and boxes with known answers, real frames, bad input, bounds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from service.camera import Intrinsics
+from service.errors import FieldError as FrameError
+from service.segmentation import Segmentation, SegmenterParams, segment_frame
+from service.segmentation.scoring import object_ids, part_accuracy, score_objects
+
+INTR = Intrinsics()
+W, H = 640, 480
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+
+
+def camera(height: float = 1.2, tilt_deg: float = 35.0, yaw_deg: float = 0.0):
+    """Camera centre and camera-to-world rotation (world z up), looking along +y turned by ``yaw_deg``."""
+    t, y = np.radians(tilt_deg), np.radians(yaw_deg)
+    forward = np.array([np.sin(y) * np.cos(t), np.cos(y) * np.cos(t), -np.sin(t)])
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    return np.array([0.0, 0.0, height]), np.stack([right, down, forward], axis=1)
+
+
+def render(boxes, cam=None, floor: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame depth (H, W) float32 metres (0 = nothing) and the index + 1 of the box seen (0 = floor)."""
+    origin, rotation = cam if cam is not None else camera()
+    u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
+    rays = np.stack([(u - INTR.cx) / INTR.fx, (v - INTR.cy) / INTR.fy, np.ones_like(u)], axis=-1) @ rotation.T
+    depth = np.full((H, W), np.inf)
+    which = np.zeros((H, W), dtype=np.int32)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if floor:
+            t = -origin[2] / rays[..., 2]
+            depth = np.where((t > 0) & (t < 8.0), t, depth)
+        for k, (lo, hi) in enumerate(boxes, start=1):
+            t0, t1 = (np.array(lo) - origin) / rays, (np.array(hi) - origin) / rays
+            near = np.nanmax(np.minimum(t0, t1), axis=-1)
+            far = np.nanmin(np.maximum(t0, t1), axis=-1)
+            hit = (near <= far) & (near > 0) & (near < depth)
+            depth = np.where(hit, near, depth)
+            which[hit] = k
+    depth[~np.isfinite(depth)] = 0
+    return depth.astype(np.float32), which
+
+
+def noisy(depth: np.ndarray, seed: int = 0) -> np.ndarray:
+    """Kinect-like axial noise (sigma 0.0012 + 0.0019 (z - 0.4)^2 m) and millimetre steps."""
+    rng = np.random.default_rng(seed)
+    z = depth + rng.normal(size=depth.shape) * (0.0012 + 0.0019 * (depth - 0.4) ** 2)
+    return np.where(depth > 0, np.round(z * 1000) / 1000, 0).astype(np.float32)
+
+
+BOX = ((-0.2, 2.0, 0.0), (0.2, 2.4, 0.35))
+#: An L seen from the front: a long low box and a tall box standing on its far end, touching.
+L_BOXES = [((-0.35, 1.9, 0.0), (0.35, 2.3, 0.2)), ((-0.35, 2.3, 0.0), (0.35, 2.5, 0.7))]
+
+
+def only_object(seg: Segmentation) -> list[int]:
+    assert len(seg.objects) == 1, f"expected one object, got {seg.objects}"
+    return seg.objects[0]
+
+
+def test_a_box_on_a_floor_is_one_object_with_its_faces_joined():
+    depth, which = render([BOX])
+    seg = segment_frame(noisy(depth), INTR)
+    ids = only_object(seg)
+    assert len(ids) == 1  # top and sides meet convexly: one part
+    found = np.isin(seg.segments, ids)
+    truth = which == 1
+    assert (found & truth).sum() / (found | truth).sum() > 0.85
+    assert len(seg.planes) == 1
+    _, rotation = camera()
+    up_in_camera = rotation.T @ np.array([0.0, 0.0, 1.0])
+    assert np.dot(seg.planes[0].normal, up_in_camera) > 0.99  # the floor, facing the camera
+    assert seg.planes[0].offset == pytest.approx(1.2, abs=0.02)  # the camera is 1.2 m above it
+
+
+def test_an_l_of_two_boxes_meeting_concavely_is_two_parts_of_one_object():
+    depth, which = render(L_BOXES)
+    seg = segment_frame(noisy(depth), INTR)
+    ids = only_object(seg)
+    assert len(ids) == 2
+    correct, total = part_accuracy(seg.segments, which)
+    assert correct / total > 0.85
+
+
+def test_objects_apart_are_separate_and_a_tilted_camera_at_any_height_finds_the_floor():
+    boxes = [BOX, ((0.5, 1.6, 0.0), (0.8, 1.9, 0.25))]
+    depth, which = render(boxes, cam=camera(height=0.6, tilt_deg=15.0, yaw_deg=10.0))
+    seg = segment_frame(noisy(depth, 1), INTR)
+    scores = score_objects(object_ids(seg.segments, seg.objects), which)
+    assert scores.found == 2 and scores.predicted == 2
+
+
+def test_a_frame_that_is_all_floor_has_no_objects():
+    depth, _ = render([])
+    seg = segment_frame(noisy(depth), INTR)
+    assert seg.objects == [] and not seg.segments.any()
+    assert len(seg.planes) == 1
+
+
+def test_a_one_pixel_object_is_no_object():
+    depth, _ = render([])
+    depth[300, 320] -= 0.3
+    seg = segment_frame(depth, INTR)
+    assert seg.objects == [] and not seg.segments.any()
+
+
+@pytest.mark.parametrize("bad", [np.zeros((H, W)), np.full((H, W), np.nan), np.full((H, W), -1.0)])
+def test_depth_without_a_valid_reading_is_a_frame_error_naming_depth(bad):
+    with pytest.raises(FrameError) as info:
+        segment_frame(bad, INTR)
+    assert info.value.field == "depth" and "valid" in info.value.message
+
+
+@pytest.mark.parametrize("bad", [np.ones((H, W, 3)), np.ones((5, 5)), np.array(["a"] * 400).reshape(20, 20)])
+def test_malformed_depth_is_a_frame_error_naming_depth(bad):
+    with pytest.raises(FrameError) as info:
+        segment_frame(bad, INTR)
+    assert info.value.field == "depth"
+
+
+def test_intensity_of_another_shape_is_a_frame_error_naming_intensity():
+    depth, _ = render([BOX])
+    with pytest.raises(FrameError) as info:
+        segment_frame(depth, INTR, intensity=np.zeros((10, 10), np.uint8))
+    assert info.value.field == "intensity"
+
+
+def test_output_is_well_formed_nan_free_and_deterministic():
+    depth, _ = render([BOX] + L_BOXES[:1])
+    z = noisy(depth, 3)
+    z[::7, ::5] = np.nan  # missing readings, as NaN
+    z[100:120, 100:300] = np.inf
+    a, b = segment_frame(z, INTR), segment_frame(z, INTR)
+    assert a.segments.dtype == np.uint16 and a.segments.shape == (H, W)
+    assert np.array_equal(a.segments, b.segments) and a.objects == b.objects and a.planes == b.planes
+    ids = sorted(i for obj in a.objects for i in obj)
+    assert ids == list(range(1, len(ids) + 1))
+    assert set(np.unique(a.segments)) == {0, *ids}
+    assert not a.segments[~(np.isfinite(z) & (z > 0))].any()  # no segment where there is no reading
+    assert all(np.isfinite(p.normal).all() and np.isfinite(p.offset) for p in a.planes)
+    assert {"patches", "planes", "objects", "parts", "total"} <= set(a.timings_ms)
+
+
+def test_segments_are_bounded_per_object_and_per_frame():
+    depth, _ = render([BOX, *L_BOXES], cam=camera(height=1.0, tilt_deg=25.0))
+    z = noisy(depth, 4)
+    one_part = segment_frame(z, INTR, SegmenterParams(max_parts_per_object=1))
+    assert one_part.objects and all(len(ids) == 1 for ids in one_part.objects)
+    # A noisy frame cut into tiny parts still answers at most max_segments segments.
+    rough = z + np.random.default_rng(5).normal(0, 0.01, z.shape).astype(np.float32) * (z > 0)
+    params = SegmenterParams(min_part_px=0, concavity_tolerance_deg=0.0, max_segments=5)
+    capped = segment_frame(rough, INTR, params)
+    assert 0 < capped.n_segments <= 5 and int(capped.segments.max()) <= 5
+
+
+def test_params_round_trip_and_reject_nonsense():
+    params = SegmenterParams(patch_px=8, concavity_tolerance_deg=12.5)
+    assert SegmenterParams.from_dict(json.loads(json.dumps(params.to_dict()))) == params
+    with pytest.raises(ValueError, match="unknown"):
+        SegmenterParams.from_dict({"patch_size": 4})
+    for bad in ({"patch_px": 0}, {"min_part_px": -1}, {"concavity_tolerance_deg": float("nan")}, {"patch_px": 2.5}):
+        with pytest.raises(ValueError):
+            SegmenterParams(**bad)
+
+
+def _real(name: str):
+    if not (REAL / f"{name}.depth.png").exists():
+        pytest.skip(f"{REAL} not available")
+    options = json.loads((REAL / f"{name}.json").read_text())
+    depth = cv2.imread(str(REAL / f"{name}.depth.png"), cv2.IMREAD_UNCHANGED).astype(np.float32)
+    truth = cv2.imread(str(REAL / f"{name}.objects.png"), cv2.IMREAD_UNCHANGED)
+    intr = Intrinsics(options["fx"], options["fy"], options["cx"], options["cy"])
+    return depth / options["depth_scale"], intr, truth
+
+
+MOSD = [f"mosd-learn{k}" for k in (0, 5, 12, 20, 27, 36, 41)]
+
+
+def test_on_real_mosd_frames_the_table_is_support_and_most_objects_are_found():
+    total = None
+    for name in MOSD:
+        z, intr, truth = _real(name)
+        seg = segment_frame(z, intr)
+        table = truth == 1
+        assert (seg.segments[table] == 0).mean() > 0.97, name  # the table is a support surface
+        assert seg.planes, name
+        objects = np.where(truth >= 2, truth, 0).astype(np.int32)
+        s = score_objects(object_ids(seg.segments, seg.objects), objects)
+        total = s if total is None else total + s
+    assert total.recall >= 0.7 and total.precision >= 0.6, total.summary()
