@@ -44,6 +44,11 @@ format: $(VENV)/.dev
 openapi: $(VENV)/.runtime
 	$(BIN)/part-serve openapi --out openapi/openapi.json
 
+## Five-minute training: 1,000 scenes, 3 minutes of training, export and evaluation in runs/quick
+.PHONY: quick-model
+quick-model: $(VENV)/.dev
+	PATH=$(abspath $(BIN)):$$PATH bash training/quick_recipe.sh
+
 ## The whole recipe: generate data, train, evaluate, export into models/
 model: $(VENV)/.dev
 	PATH=$(abspath $(BIN)):$$PATH bash training/recipe.sh
