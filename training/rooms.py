@@ -35,8 +35,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.camera import Intrinsics
 from service.labels import CLASSES, FULL_PARTS, UNKNOWN
-from training.render import Placed, RenderTarget, RoomView, SceneConfig, Wall
+from training.render import IMAGE_HEIGHT, IMAGE_WIDTH, Placed, RenderTarget, RoomView, SceneConfig, Wall
 from training.shapes.distractors import FLOOR_KINDS, DistractorSpec
 from training.shapes.primitives import rot_y, rot_z
 
@@ -77,8 +78,8 @@ class Layout:
 
     view: RoomView
     placed: list[Placed]
-    #: Per placed object (same order): spec, pose name ("floor", "table", "lying", "standing", "leaning"),
-    #: yaw in degrees and the rotation label in degrees.
+    #: Per placed object (same order): spec, pose name ("floor", "table", "lying", "standing", "leaning")
+    #: and the rotation label in degrees.
     specs: list = field(default_factory=list)
     poses: list[str] = field(default_factory=list)
     rotations: list[float] = field(default_factory=list)
@@ -145,8 +146,9 @@ class _Room:
         p = (centre3 - cam) @ self.pose[:3, :3]
         if p[2] < 0.3:
             return False
-        u, v = 525.0 * p[0] / p[2] + 319.5, 525.0 * p[1] / p[2] + 239.5
-        return -0.15 * 640 <= u <= 1.15 * 640 and -0.15 * 480 <= v <= 1.15 * 480
+        intr, w, h = Intrinsics(), IMAGE_WIDTH, IMAGE_HEIGHT
+        u, v = intr.fx * p[0] / p[2] + intr.cx, intr.fy * p[1] / p[2] + intr.cy
+        return -0.15 * w <= u <= 1.15 * w and -0.15 * h <= v <= 1.15 * h
 
     def inside(self, box: _Box, margin: float = _GAP_M) -> bool:
         corners = box.corners()
