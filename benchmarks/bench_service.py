@@ -5,7 +5,9 @@ the tiny test fixture model), sends a 640x480 frame with 4 parts as multipart re
 load generator, and prints p50/p95/p99 latency (ms) and frames/s at concurrency 1, 8 and 32, beside the
 pure onnxruntime time of the same 4 parts (ratio end-to-end / model), the CPU time the server and the
 load generator spent per frame, the share of CPU time the hypervisor gave to other guests meanwhile
-("steal": on a shared host the figures swing with it), the server's peak RSS, and the same
+("steal": on a shared host the figures swing with it), the server's peak RSS, the share of requests
+refused with 503 (admission control: ``--max-queue``, ``--request-timeout-ms``) and the goodput
+(200s a second; ``--levels 1 8 32 128 256`` for the overload check of issue 18), and the same
 concurrencies with cross-request batching off (``--max-batch 4``). ``--duration S`` adds a soak at
 concurrency 8 reporting errors and RSS growth.
 
@@ -170,17 +172,21 @@ class RawConnection:
         self.reader: asyncio.StreamReader | None = None
         self.writer: asyncio.StreamWriter | None = None
 
-    async def post(self) -> int:
+    async def post(self) -> tuple[int, dict[str, str]]:
+        """Send the request; the response's status and headers (lower-case names). A response that says
+        ``Connection: close`` closes this connection (the next post opens a new one)."""
         if self.writer is None:
             self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
         self.writer.write(self.request)
         await self.writer.drain()
         head = (await self.reader.readuntil(b"\r\n\r\n")).decode("latin-1").split("\r\n")
-        lengths = [int(h.split(":", 1)[1]) for h in head[1:] if h.lower().startswith("content-length:")]
-        if len(lengths) != 1:
+        headers = {k.strip().lower(): v.strip() for k, _, v in (h.partition(":") for h in head[1:] if h)}
+        if "content-length" not in headers:
             raise ValueError(f"response without a content-length: {head[0]}")
-        await self.reader.readexactly(lengths[0])
-        return int(head[0].split()[1])
+        await self.reader.readexactly(int(headers["content-length"]))
+        if headers.get("connection", "").lower() == "close":
+            await self.close()
+        return int(head[0].split()[1]), headers
 
     async def close(self) -> None:
         if self.writer is not None:
@@ -198,53 +204,69 @@ async def load(
     duration: float | None,
     on_tick=None,
     client: str = "raw",
+    pid: int | None = None,
 ) -> dict:
     """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds) with the
-    ``raw`` or the ``httpx`` load generator."""
-    latencies, errors, sent = [], 0, 0
+    ``raw`` or the ``httpx`` load generator. Latencies are of answered (200) requests; ``refused`` counts 503s
+    (``refused_with_retry_after`` those with the header); ``goodput`` is 200s a second; with the server's
+    ``pid``, ``peak_rss`` is its largest RSS (MB) during the level."""
+    latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0}
+    peak = [0.0]
     payload, prebuilt = _payload(files), raw_request(url, files)
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
     end = time.perf_counter() + duration if duration else None
     async with httpx.AsyncClient(base_url=url, limits=limits, timeout=30) as http:
 
         async def worker():
-            nonlocal errors, sent
             connection = RawConnection(url, prebuilt)
-            while (end is None and sent < requests) or (end is not None and time.perf_counter() < end):
-                sent += 1
+            while (end is None and counts["sent"] < requests) or (end is not None and time.perf_counter() < end):
+                counts["sent"] += 1
                 t0 = time.perf_counter()
                 try:
                     if client == "raw":
-                        status = await asyncio.wait_for(connection.post(), 30)
+                        status, headers = await asyncio.wait_for(connection.post(), 30)
                     else:
-                        status = (await http.post("/v1/perceive", files=payload)).status_code
-                    ok = status == 200
+                        response = await http.post("/v1/perceive", files=payload)
+                        status, headers = response.status_code, response.headers
                 except (httpx.HTTPError, OSError, ValueError, asyncio.IncompleteReadError, TimeoutError):
-                    ok = False
+                    status, headers = None, {}
                     await connection.close()
-                latencies.append((time.perf_counter() - t0) * 1000)
-                errors += not ok
+                if status == 200:
+                    counts["ok"] += 1
+                    latencies.append((time.perf_counter() - t0) * 1000)
+                elif status == 503:
+                    counts["refused"] += 1
+                    counts["retry_after"] += "retry-after" in headers
+                else:
+                    counts["errors"] += 1
             await connection.close()
 
         async def ticker():
-            while on_tick is not None:
-                on_tick()
-                await asyncio.sleep(1.0)
+            while True:
+                if on_tick is not None:
+                    on_tick()
+                if pid is not None:
+                    peak[0] = max(peak[0], rss_mb(pid))
+                await asyncio.sleep(0.2)
 
         tick = asyncio.create_task(ticker())
         t0, ticks0 = time.perf_counter(), cpu_ticks()
         await asyncio.gather(*(worker() for _ in range(concurrency)))
         elapsed, ticks1 = time.perf_counter() - t0, cpu_ticks()
         tick.cancel()
-    lat = np.array(latencies)
+    lat = np.array(latencies) if latencies else np.array([np.nan])
     return {
-        "n": len(lat),
-        "errors": errors,
+        "n": counts["sent"],
+        "ok": counts["ok"],
+        "errors": counts["errors"],
+        "refused": counts["refused"],
+        "refused_with_retry_after": counts["retry_after"],
         "p50": np.percentile(lat, 50),
         "p95": np.percentile(lat, 95),
         "p99": np.percentile(lat, 99),
-        "fps": len(lat) / elapsed,
+        "fps": counts["ok"] / elapsed,
         "steal": (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1),
+        "peak_rss": peak[0],
     }
 
 
@@ -267,8 +289,8 @@ def run_levels(
     results = {}
     for c in levels:
         server0, client0 = (cpu_ms(pid) if pid else 0.0), time.process_time()
-        results[c] = asyncio.run(load(url, files, c, max(per_level, 10 * c), None, client=client))
-        n = results[c]["n"]
+        results[c] = asyncio.run(load(url, files, c, max(per_level, 10 * c), None, client=client, pid=pid))
+        n = max(results[c]["ok"], 1)
         results[c]["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
         results[c]["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
     return results
@@ -314,16 +336,21 @@ def main() -> None:
         try:
             results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
-            header = ("conc", "n", "err", "p50 ms", "p95 ms", "p99 ms", "frames/s", "p50/onnx")
-            header += ("server", "client", "steal")
-            widths = (5, 6, 4, 8, 8, 8, 9, 9, 7, 7, 6)
-            print(" ".join(f"{h:>{w}}" for h, w in zip(header, widths, strict=True)) + "  (CPU ms per frame)")
+            header = ("conc", "n", "err", "503", "p50 ms", "p95 ms", "p99 ms", "goodput", "p50/onnx")
+            header += ("server", "client", "steal", "RSS MB")
+            widths = (5, 6, 4, 6, 8, 8, 8, 8, 9, 7, 7, 6, 7)
+            print(
+                " ".join(f"{h:>{w}}" for h, w in zip(header, widths, strict=True))
+                + "  (goodput: 200s a second; latency of the 200s; CPU ms per answered frame; peak RSS)"
+            )
             for c, r in results.items():
                 print(
-                    f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['p50']:>8.2f} {r['p95']:>8.2f} {r['p99']:>8.2f} "
-                    f"{r['fps']:>9.1f} {r['p50'] / onnx_ms:>9.1f} {r['server_cpu_ms']:>7.1f} "
-                    f"{r['client_cpu_ms']:>7.1f} {r['steal']:>6.0%}"
+                    f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['refused'] / r['n']:>6.0%} {r['p50']:>8.2f} "
+                    f"{r['p95']:>8.2f} {r['p99']:>8.2f} {r['fps']:>8.1f} {r['p50'] / onnx_ms:>9.1f} "
+                    f"{r['server_cpu_ms']:>7.1f} {r['client_cpu_ms']:>7.1f} {r['steal']:>6.0%} {r['peak_rss']:>7.0f}"
                 )
+                if r["refused"] != r["refused_with_retry_after"]:
+                    print(f"      {r['refused'] - r['refused_with_retry_after']} refusals without Retry-After")
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
             if args.duration and label == "batching on":
                 samples: list[float] = []
@@ -332,6 +359,7 @@ def main() -> None:
                 settle = samples[max(1, len(samples) // 10)] if len(samples) > 1 else samples[0]
                 print(
                     f"\nsoak {args.duration:.0f} s at c=8: {soak['n']} requests, {soak['errors']} errors, "
+                    f"{soak['refused']} refused, "
                     f"p50 {soak['p50']:.2f} ms, p99 {soak['p99']:.2f} ms, {soak['fps']:.1f} frames/s; RSS "
                     f"{settle:.0f} MB after warm-up -> {samples[-1]:.0f} MB at the end "
                     f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB; "

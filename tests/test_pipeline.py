@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from service.model import PartModel
 from service.errors import FieldError
+from service.model import PartModel
 from service.pipeline import MIN_PIXELS, Perceiver
 from service.results import PerceptionResponse
 from tests.conftest import SAMPLE_NAMES, load_sample_frame

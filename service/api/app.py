@@ -20,7 +20,7 @@ from fastapi_offline import FastAPIOffline
 
 from service.api.errors import install_error_handlers
 from service.api.json_logging import get_logger
-from service.api.middleware import RequestMiddleware
+from service.api.middleware import AdmissionMiddleware, RequestMiddleware
 from service.api.requests import PerceiveJSONRequest
 from service.api.routers import health, page, v1, v2
 from service.api.settings import Settings
@@ -137,6 +137,7 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     )
     app.state.service = state
     app.add_middleware(RequestMiddleware, metrics=state.metrics, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(AdmissionMiddleware, admission=state.admission)  # the outermost: refusals cost least
     install_error_handlers(app)
     app.include_router(v1.router)
     app.include_router(v2.router)

@@ -1,7 +1,9 @@
-"""The outer ASGI middleware of every HTTP request: request id, access log, metrics, last-resort 500."""
+"""The outer ASGI middleware: admission control of the work endpoints, and of every HTTP request its request
+id, access log, metrics and a last-resort 500."""
 
 from __future__ import annotations
 
+import json
 import re
 import time
 import uuid
@@ -10,9 +12,11 @@ from starlette.datastructures import Headers, MutableHeaders
 from starlette.exceptions import HTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from service.admission import Admission
 from service.api.errors import error_response
 from service.api.json_logging import get_logger, request_id
 from service.api.metrics import Metrics
+from service.errors import OverloadedError
 
 REQUEST_ID_HEADER = "X-Request-ID"
 _VALID_REQUEST_ID = re.compile(r"^[A-Za-z0-9._:\-]{1,128}$")
@@ -111,3 +115,40 @@ class RequestMiddleware:
                 },
             )
             request_id.reset(token)
+
+
+#: The endpoints that do work and so pass admission control (perceive, and KServe V2 infer).
+_ADMITTED = re.compile(r"^/v1/perceive$|^/v2/models/[^/]+/infer$")
+
+
+class AdmissionMiddleware:
+    """Bounds the work endpoints with :class:`service.admission.Admission`, outside everything else so that a
+    refusal costs next to nothing: a 503 with ``Retry-After`` and ``Connection: close`` (the request body is
+    never read), counted in ``part_requests_refused_total`` and not logged one by one. Other endpoints
+    (health, metrics, docs) are never queued."""
+
+    def __init__(self, app: ASGIApp, admission: Admission):
+        self.app = app
+        self.admission = admission
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or scope["method"] != "POST" or not _ADMITTED.match(scope["path"]):
+            await self.app(scope, receive, send)
+            return
+        try:
+            async with self.admission.admit():
+                await self.app(scope, receive, send)
+        except OverloadedError as exc:
+            await _refuse(exc, send)
+
+
+async def _refuse(exc: OverloadedError, send: Send) -> None:
+    body = json.dumps({"error": {"field": None, "message": exc.message}}).encode()
+    headers = [
+        (b"content-type", b"application/json"),
+        (b"content-length", str(len(body)).encode()),
+        (b"retry-after", str(max(1, round(exc.retry_after_s))).encode()),
+        (b"connection", b"close"),
+    ]
+    await send({"type": "http.response.start", "status": 503, "headers": headers})
+    await send({"type": "http.response.body", "body": body})

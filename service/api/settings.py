@@ -55,13 +55,13 @@ class Settings(BaseModel):
         default=8, ge=1, le=4096, description="Perceive requests worked on at once by one worker."
     )
     max_queue: int = Field(
-        default=32,
+        default=16,
         ge=0,
         le=65536,
         description="Perceive requests waiting beyond those in flight; more are refused with 503 and Retry-After.",
     )
     request_timeout_ms: float = Field(
-        default=1000.0,
+        default=500.0,
         gt=0,
         le=3_600_000,
         description="Longest wait of a perceive request for a place, milliseconds; longer: 503 and Retry-After.",

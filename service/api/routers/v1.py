@@ -173,7 +173,7 @@ async def _read_request(request: Request, state: ServiceState) -> EncodedFrame:
             "content": {
                 "application/json": {
                     "example": error_example(
-                        None, "the service is busy: 8 requests in flight and 32 waiting; retry later"
+                        None, "the service is busy: 8 requests in flight and 16 waiting; retry later"
                     )
                 }
             },
@@ -186,15 +186,13 @@ async def perceive(
     perceiver: Perceiver = Depends(get_perceiver),
 ) -> PerceptionResponse:
     arrived = time.perf_counter()
-    async with state.admission.admit(arrived):
-        try:
-            t0 = time.perf_counter()
-            encoded = await _read_request(request, state)
-            receive_ms = (time.perf_counter() - t0) * 1000
-            with state.batcher.announce():  # a batch about to run may wait for this request's parts
-                response = await perceiver.perceive_async(encoded, state.predict, state.offload)
-        finally:
-            state.served += 1
+    try:
+        encoded = await _read_request(request, state)
+        receive_ms = (time.perf_counter() - arrived) * 1000
+        with state.batcher.announce():  # a batch about to run may wait for this request's parts
+            response = await perceiver.perceive_async(encoded, state.predict, state.offload)
+    finally:
+        state.served += 1
     response.timings_ms = {"receive": receive_ms, **response.timings_ms}
     response.timings_ms["total"] = (time.perf_counter() - arrived) * 1000
     return response

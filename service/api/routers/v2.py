@@ -270,8 +270,7 @@ async def infer(name: str, body: InferRequest, state: ServiceState = Depends(get
         if head not in meta.heads:
             raise FieldError(f"outputs.{k}.name", f"unknown output {head!r}; the model has {meta.heads}", status=400)
     inputs = _input_array(body.inputs[0], len(meta.channels))
-    async with state.admission.admit():
-        batch = await state.batcher.submit(inputs)
+    batch = await state.batcher.submit(inputs)
     if not all(np.isfinite(batch.outputs[h]).all() for h in wanted):
         raise FieldError("inputs.0.data", "the values are outside the model's numeric range", status=400)
     outputs = [
