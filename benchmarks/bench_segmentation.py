@@ -7,7 +7,8 @@ Frames:
   each class on a floor, Kinect noise from ``training.kinect``), with per-pixel truth parts.
 
 Speed: each frame segmented ``--runs`` times on one core (``cv2.setNumThreads(1)``); per frame the median,
-then the median and p90 over frames. The machine may be shared: the load average is printed with the figures.
+then the median and p90 over frames, of the wall time and of this process's CPU time (less disturbed when the
+machine is shared: the load average is printed with the figures).
 
 Quality (definitions in ``service.segmentation.scoring``):
 - mOSD: truth objects (ids >= 2; 1 = the table, not an object) found by an object at IoU >= 0.5 (recall),
@@ -105,18 +106,19 @@ def rendered_frames(per_class: int, seed: int = 0) -> list[Frame]:
     return frames
 
 
-def time_ours(frame: Frame, params: SegmenterParams, runs: int) -> tuple[float, dict[str, float]]:
-    """Median total ms of ``runs`` calls (after a warm-up) and the median of each stage."""
+def time_ours(frame: Frame, params: SegmenterParams, runs: int) -> tuple[float, float, dict[str, float]]:
+    """Median wall ms and CPU ms (this process) of ``runs`` calls after a warm-up, and each stage's median."""
     segment_frame(frame.depth_m, frame.intrinsics, params)
     stages: dict[str, list[float]] = {}
-    totals = []
+    totals, cpu = [], []
     for _ in range(runs):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         result = segment_frame(frame.depth_m, frame.intrinsics, params)
         totals.append((time.perf_counter() - start) * 1000.0)
+        cpu.append((time.process_time() - start_cpu) * 1000.0)
         for k, v in result.timings_ms.items():
             stages.setdefault(k, []).append(v)
-    return float(np.median(totals)), {k: float(np.median(v)) for k, v in stages.items()}
+    return float(np.median(totals)), float(np.median(cpu)), {k: float(np.median(v)) for k, v in stages.items()}
 
 
 def build_harness() -> str | None:
@@ -187,7 +189,7 @@ def main() -> None:
         print(f"PCL comparison skipped: {skip}")
     print(f"{len(frames)} real frames from {REAL_DIR}, {len(renders)} rendered scenes; load average {os.getloadavg()}")
 
-    ours_real, ours_render, pcl_real, pcl_render = [], [], [], []
+    ours_real, ours_render, pcl_real, pcl_render, ours_cpu = [], [], [], [], []
     stage_times: dict[str, list[float]] = {}
     scores = {"ours objects": ObjectScores(), "ours segments": ObjectScores()}
     if skip is None:
@@ -195,8 +197,9 @@ def main() -> None:
     part_counts = {"ours": [0, 0], "PCL": [0, 0]}
     render_scores = {"ours": ObjectScores(), "PCL": ObjectScores()}
     for frame in frames + renders:
-        total, stages = time_ours(frame, params, args.runs)
+        total, cpu, stages = time_ours(frame, params, args.runs)
         (ours_render if frame.parts is not None else ours_real).append(total)
+        ours_cpu.append(cpu)
         for k, v in stages.items():
             stage_times.setdefault(k, []).append(v)
         result = segment_frame(frame.depth_m, frame.intrinsics, params)
@@ -227,6 +230,7 @@ def main() -> None:
     print(percentile_line("ours real   ", ours_real))
     if ours_render:
         print(percentile_line("ours renders", ours_render))
+    print(percentile_line("ours CPU time, all frames", ours_cpu))
     print(
         "  ours stages (median over all frames): "
         + ", ".join(f"{k} {np.median(v):.2f}" for k, v in stage_times.items())

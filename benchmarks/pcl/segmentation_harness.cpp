@@ -90,12 +90,17 @@ static std::vector<std::int32_t> segment_objects(const pcl::PointCloud<PointT>::
 static std::vector<std::int32_t> segment_parts(const pcl::PointCloud<PointT>::Ptr& cloud,
                                                const std::vector<std::int32_t>& objects) {
   const float voxel = 0.0075f, seed = 0.03f;
-  pcl::PointCloud<PointT>::Ptr object_cloud(new pcl::PointCloud<PointT>(*cloud));
-  const float nan = std::numeric_limits<float>::quiet_NaN();
-  for (std::size_t i = 0; i < object_cloud->size(); ++i)
-    if (objects[i] == 0) (*object_cloud)[i].x = (*object_cloud)[i].y = (*object_cloud)[i].z = nan;
+  // The object points as a dense cloud (PCL 1.13's adjacency octree can fail an assertion on the NaNs of
+  // an organized cloud), with each point's pixel index.
+  pcl::PointCloud<PointT>::Ptr object_cloud(new pcl::PointCloud<PointT>);
+  std::vector<std::size_t> pixel;
+  for (std::size_t i = 0; i < cloud->size(); ++i)
+    if (objects[i] != 0) {
+      object_cloud->push_back((*cloud)[i]);
+      pixel.push_back(i);
+    }
   std::vector<std::int32_t> ids(cloud->size(), 0);
-
+  if (object_cloud->size() < 10) return ids;
   pcl::SupervoxelClustering<PointT> sv(voxel, seed);
   sv.setUseSingleCameraTransform(false);
   sv.setInputCloud(object_cloud);
@@ -118,7 +123,7 @@ static std::vector<std::int32_t> segment_parts(const pcl::PointCloud<PointT>::Pt
   lccp.segment();
   pcl::PointCloud<pcl::PointXYZL>::Ptr labelled = sv.getLabeledCloud();
   lccp.relabelCloud(*labelled);
-  for (std::size_t i = 0; i < labelled->size(); ++i) ids[i] = static_cast<std::int32_t>((*labelled)[i].label);
+  for (std::size_t k = 0; k < labelled->size(); ++k) ids[pixel[k]] = static_cast<std::int32_t>((*labelled)[k].label);
   return ids;
 }
 

@@ -23,6 +23,9 @@ class SegmenterParams:
     #: Depth jump between neighbouring patches (and within one) that separates surfaces: a + b z^2 metres.
     depth_jump_a_m: float = 0.015
     depth_jump_b_per_m: float = 0.03
+    #: ... and so does a step between neighbours out of line with the steps on both sides by a + b z^2 metres.
+    depth_step_a_m: float = 0.008
+    depth_step_b_per_m: float = 0.01
     #: Normals: PCL-style average 3D gradient over this many patches square (odd).
     normal_window_patches: int = 3
 

@@ -53,7 +53,7 @@ def build_patches(depth: np.ndarray, intrinsics: Intrinsics, params: SegmenterPa
     s = params.patch_px
     rows, cols = depth.shape[0] // s, depth.shape[1] // s
     size = (cols, rows)
-    filled = depth[: rows * s, : cols * s]
+    filled = np.ascontiguousarray(depth[: rows * s, : cols * s])
     # Block means by OpenCV's area resampling: of the depths (0 where missing), their squares, the readings.
     readings = cv2.compare(filled, 0, cv2.CMP_GT)  # 255 where there is a reading
     share = cv2.resize(readings, size, interpolation=cv2.INTER_AREA).astype(np.float32) / np.float32(255)
@@ -66,13 +66,14 @@ def build_patches(depth: np.ndarray, intrinsics: Intrinsics, params: SegmenterPa
     jump = np.float32(params.depth_jump_a_m) + np.float32(params.depth_jump_b_per_m) * mean * mean
     enough = share >= params.min_patch_valid_fraction
     # A block across a depth jump has a spread of depths (a quarter of the threshold flags it): it stands for
-    # its nearest surface, at the block's smallest depth (from the largest inverse depth; x / 0 is 0 in OpenCV).
+    # its nearest surface, at the block's smallest depth.
     mixed = enough & ~(spread <= 0.25 * jump)
     if mixed.any():
-        inverse = cv2.dilate(cv2.divide(1.0, filled), np.ones((s, s), np.uint8), anchor=(0, 0))[::s, ::s]
-        with np.errstate(divide="ignore"):
-            mean = np.where(mixed, 1.0 / inverse, mean)
-        count = np.where(mixed, count // 2, count)  # about half its pixels are on the near side
+        r, c = np.nonzero(mixed)
+        blocks = filled.reshape(rows, s, cols, s)[r, :, c, :]  # (n, s, s) depths of the mixed blocks
+        near = np.where(blocks > 0, blocks, np.float32(np.inf)).min(axis=(1, 2))
+        mean[r, c] = near
+        count[r, c] //= 2  # about half its pixels are on the near side
         jump = np.float32(params.depth_jump_a_m) + np.float32(params.depth_jump_b_per_m) * mean * mean
     ok = enough & (mean > 0)
     mean = np.where(ok, mean, np.float32(0)).astype(np.float32)
@@ -86,12 +87,31 @@ def build_patches(depth: np.ndarray, intrinsics: Intrinsics, params: SegmenterPa
     points[..., 1] = mean * ray_y[:, None]
     points[..., 2] = mean
 
-    limit_h = np.minimum(jump[:, :-1], jump[:, 1:])
-    link_h = ok[:, :-1] & ok[:, 1:] & (np.abs(mean[:, :-1] - mean[:, 1:]) <= limit_h)
-    limit_v = np.minimum(jump[:-1], jump[1:])
-    link_v = ok[:-1] & ok[1:] & (np.abs(mean[:-1] - mean[1:]) <= limit_v)
+    step = np.float32(params.depth_step_a_m) + np.float32(params.depth_step_b_per_m) * mean * mean
+    link_h = _links(mean, ok, jump, step)
+    link_v = _links(mean.T, ok.T, jump.T, step.T).T
     normals, has_normal = patch_normals(points, link_h, link_v, params.normal_window_patches)
     return PatchGrid(points, normals, ok, has_normal, link_h, link_v, jump, np.where(ok, count, 0))
+
+
+def _links(depth: np.ndarray, ok: np.ndarray, jump: np.ndarray, step: np.ndarray) -> np.ndarray:
+    """(R, C - 1) bool: patch (r, c) connects to (r, c + 1).
+
+    Not when their depths differ by more than the jump threshold, nor when the depth step between them
+    departs by more than the step threshold from the steps on both sides (a step out of line with the
+    surface's slope: where two touching objects meet); an oblique surface has even steps and stays whole.
+    """
+    d = depth[:, 1:] - depth[:, :-1]
+    both = ok[:, :-1] & ok[:, 1:]
+    link = both & (np.abs(d) <= np.minimum(jump[:, :-1], jump[:, 1:]))
+    limit = np.minimum(step[:, :-1], step[:, 1:])
+    # The steps before and after each link (where there are none, a flat surface: step 0).
+    before = np.zeros_like(d)
+    before[:, 1:] = np.where(link[:, :-1], d[:, :-1], 0)
+    after = np.zeros_like(d)
+    after[:, :-1] = np.where(link[:, 1:], d[:, 1:], 0)
+    even = np.minimum(np.abs(d - before), np.abs(d - after)) <= limit
+    return link & even
 
 
 def patch_normals(

@@ -57,6 +57,53 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
     n_valid = int(grid.valid.sum())
     if n_valid == 0:
         return planes, label, outline
+    # Patches with a normal seed, score and support planes; those without one (on outlines) join the plane
+    # they lie on.
+    flat_label = label.reshape(-1)
+    index = np.flatnonzero(grid.has_normal.reshape(-1))
+    loose = np.flatnonzero((grid.valid & ~grid.has_normal).reshape(-1))
+    points, normals = grid.points.reshape(-1, 3)[index], grid.normals.reshape(-1, 3)[index]
+    loose_points = grid.points.reshape(-1, 3)[loose]
+    a, b = np.float32(params.plane_distance_a_m), np.float32(params.plane_distance_b_per_m)
+    tolerance = a + b * points[:, 2] ** 2
+    loose_tolerance = a + b * loose_points[:, 2] ** 2
+    cos_angle = np.float32(np.cos(np.radians(params.plane_angle_deg)))
+    free = np.ones(len(index), dtype=bool)
+    loose_free = np.ones(len(loose), dtype=bool)
+    counts = grid.pixel_count.reshape(-1)
+    rng = np.random.default_rng(params.ransac_seed)
+    for _ in range(params.max_planes):
+        candidates = np.flatnonzero(free)
+        needed = (params.min_extra_plane_fraction if planes else params.min_plane_fraction) * n_valid
+        if len(candidates) < max(3, needed):
+            break
+        # Hypotheses are seeded and scored on a random sample of the free patches.
+        sample = rng.choice(candidates, size=min(_SAMPLE, len(candidates)), replace=False)
+        seeds = sample[: params.ransac_hypotheses]
+        hyp_n = normals[seeds]  # (K, 3)
+        hyp_d = -np.einsum("ki,ki->k", hyp_n, points[seeds])
+        dist = np.abs(points[sample] @ hyp_n.T + hyp_d[None, :])  # (M, K)
+        agree = normals[sample] @ hyp_n.T > cos_angle
+        score = ((dist < tolerance[sample, None]) & agree).sum(axis=0)
+        best = int(np.argmax(score))
+        normal, offset = hyp_n[best], np.float32(hyp_d[best])
+        members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
+        if members.sum() >= 3:
+            normal, offset = _fit(points[members])
+            members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
+        on = loose_free & (np.abs(loose_points @ normal + offset) < loose_tolerance)
+        cells = np.concatenate([index[members], loose[on]])
+        if len(cells) < needed and not planes:
+            break  # the best plane is too small: no support surface in view
+        if len(cells) < needed or (planes and not _reaches_outline(cells, outline)):
+            free &= ~members  # not support: its patches stay for the objects, but seed no further plane
+            continue
+        flat_label[cells] = len(planes)
+        free &= ~members
+        loose_free &= ~on
+        pixels = int(counts[cells].sum())
+        planes.append(Plane(tuple(float(c) for c in normal), float(offset), pixels))
+    return planes, label, outline
     points = grid.points.reshape(-1, 3)
     normals = grid.normals.reshape(-1, 3)
     z = points[:, 2]
@@ -65,9 +112,9 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
     free = grid.has_normal.reshape(-1).copy()
     valid_flat = grid.valid.reshape(-1)
     rng = np.random.default_rng(params.ransac_seed)
-    for index in range(params.max_planes):
+    for _ in range(params.max_planes):
         candidates = np.flatnonzero(free)
-        needed = (params.min_plane_fraction if index == 0 else params.min_extra_plane_fraction) * n_valid
+        needed = (params.min_extra_plane_fraction if planes else params.min_plane_fraction) * n_valid
         if len(candidates) < max(3, needed):
             break
         # Hypotheses are seeded and scored on a random sample of the free patches.
@@ -90,7 +137,9 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         # Patches without a normal that lie on the plane (near its edges) belong to it too.
         loose = valid_flat & ~grid.has_normal.reshape(-1) & (label.reshape(-1) < 0)
         members |= loose & (np.abs(points @ normal.astype(np.float32) + np.float32(offset)) < tolerance)
-        if members.sum() < needed or (index > 0 and not _reaches_outline(members.reshape(rows, cols), outline)):
+        if members.sum() < needed and not planes:
+            break  # the best plane is too small: no support surface in view
+        if members.sum() < needed or (planes and not _reaches_outline(members.reshape(rows, cols), outline)):
             free &= ~members  # not support: its patches stay for the objects, but seed no further plane
             continue
         label.reshape(-1)[members] = len(planes)
@@ -101,24 +150,25 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
 
 
 def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> np.ndarray:
-    dist = np.abs(points @ normal.astype(np.float32) + np.float32(offset))
-    return free & (dist < tolerance) & (normals @ normal.astype(np.float32) > cos_angle)
+    return free & (np.abs(points @ normal + offset) < tolerance) & (normals @ normal > cos_angle)
 
 
-def _fit(points: np.ndarray) -> tuple[np.ndarray, float]:
-    """Least-squares plane through ``points`` (N, 3): unit normal towards the camera and offset."""
+def _fit(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
+    """Least-squares plane through ``points`` (N, 3): unit normal (float32) towards the camera and offset."""
     centre = points.mean(axis=0, dtype=np.float64)
     centred = points.astype(np.float64) - centre
     _, vectors = np.linalg.eigh(centred.T @ centred)
     normal = vectors[:, 0]
     if normal @ centre > 0:
         normal = -normal
-    return normal, float(-normal @ centre)
+    return normal.astype(np.float32), np.float32(-normal @ centre)
 
 
-def _reaches_outline(members: np.ndarray, outline: np.ndarray) -> bool:
-    """Whether the largest connected piece of ``members`` touches the frame's outline."""
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(members.astype(np.uint8), connectivity=8)
+def _reaches_outline(cells: np.ndarray, outline: np.ndarray) -> bool:
+    """Whether the largest connected piece of the patches ``cells`` (flat indices) touches the frame's outline."""
+    members = np.zeros(outline.size, dtype=np.uint8)
+    members[cells] = 1
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(members.reshape(outline.shape), connectivity=8)
     if n <= 1:
         return False
     largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
