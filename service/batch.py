@@ -142,11 +142,12 @@ class OfflineBackend:
 
         self.perceiver = Perceiver(PartModel(model_path))
 
-    def _perceive(self, request: FrameRequest) -> PerceptionResponse:
+    def perceive_sync(self, request: FrameRequest) -> PerceptionResponse:
+        """One frame in the calling thread (also what each ``--engine ray`` actor runs)."""
         return self.perceiver.perceive(encoded_frame(request))
 
     async def perceive(self, request: FrameRequest) -> PerceptionResponse:
-        return await asyncio.to_thread(self._perceive, request)
+        return await asyncio.to_thread(self.perceive_sync, request)
 
     async def aclose(self) -> None:
         return None
@@ -189,8 +190,14 @@ def read_records(out: Path) -> list[dict[str, Any]]:
 
 def read_results(out: Path) -> dict[str, dict[str, Any]]:
     """The current result of every frame in an output file: its last successful record, else its last error."""
+    return current_results(read_records(out))
+
+
+def current_results(records: Sequence[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """The current result of every frame of ``records`` (in write order): its last successful one, else its last
+    error."""
     results: dict[str, dict[str, Any]] = {}
-    for record in read_records(out):
+    for record in records:
         previous = results.get(record["frame"])
         if previous is None or "error" in previous or "error" not in record:
             results[record["frame"]] = record
@@ -202,7 +209,7 @@ def done_frames(out: Path) -> set[str]:
     return {name for name, record in read_results(out).items() if "error" not in record}
 
 
-def _error_record(name: str, exc: Exception) -> dict[str, Any]:
+def error_record(name: str, exc: Exception) -> dict[str, Any]:
     if isinstance(exc, PerceptionError):
         error = exc.to_dict()
     elif isinstance(exc, FieldError):
@@ -214,7 +221,10 @@ def _error_record(name: str, exc: Exception) -> dict[str, Any]:
 
 def _visualize(files: FrameFiles, request: FrameRequest, response: PerceptionResponse, folder: Path) -> None:
     intensity = decode_intensity(request.rgb, MAX_PIXELS)
-    segments = decode_segments(request.segments, MAX_PIXELS)
+    if response.segmentation is not None:  # the service's own (mask-free frames) or the one asked for
+        segments = response.segmentation.to_array()
+    else:
+        segments = decode_segments(request.segments, MAX_PIXELS)
     write_overlay(folder / f"{request.name}.png", intensity, segments, response, load_truth(files))
 
 
@@ -226,7 +236,7 @@ async def _process(
         request = await asyncio.to_thread(load_request, files)
         response = await backend.perceive(request)
     except (PerceptionError, OSError, ValueError) as exc:  # one frame's failure (FieldError is a ValueError)
-        return _error_record(files.name, exc), False
+        return error_record(files.name, exc), False
     if visualize is not None:
         try:
             await asyncio.to_thread(_visualize, files, request, response, visualize)
@@ -290,7 +300,12 @@ async def run_batch(
 def batch_accuracy(frames: Sequence[FrameFiles], out: Path) -> dict[str, Any] | None:
     """The accuracy report over the frames with a truth file and a successful record in ``out`` (None when no
     frame has truth)."""
-    results = read_results(out)
+    return results_accuracy(frames, read_results(out))
+
+
+def results_accuracy(frames: Sequence[FrameFiles], results: dict[str, dict[str, Any]]) -> dict[str, Any] | None:
+    """The accuracy report over the frames with a truth file and a successful record in ``results`` (frame name
+    -> current record; None when no frame has truth)."""
     pairs = []
     for files in frames:
         truth = load_truth(files)
@@ -305,7 +320,9 @@ app = typer.Typer(add_completion=False, help=__doc__.split("\n\n")[0])
 
 @app.command()
 def main(
-    input_dir: Annotated[Path, typer.Argument(help="Folder of frames in the plain layout.")],
+    inputs: Annotated[
+        list[str], typer.Argument(help="Folder of frames in the plain layout; several, or URIs, with --engine ray.")
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="JSON-lines results file (appended; resumes).")],
     url: Annotated[list[str] | None, typer.Option("--url", help="Service root URL; repeat for several.")] = None,
     concurrency: Annotated[int, typer.Option(min=1, help="Frames in flight at once.")] = 4,
@@ -317,9 +334,25 @@ def main(
     retries: Annotated[int, typer.Option(min=0, help="Retries of a request on connection errors/503.")] = 3,
     wait_ready: Annotated[float, typer.Option(help="Seconds to wait for each service to be ready.")] = 10.0,
     progress: Annotated[bool, typer.Option(help="Show the progress bar.")] = True,
+    engine: Annotated[str, typer.Option(help="local (--url or --offline) | ray (Ray Data, extra .[scale]).")] = "local",
+    address: Annotated[str | None, typer.Option(help="--engine ray: cluster to join (default: start Ray).")] = None,
+    actors: Annotated[int, typer.Option(min=1, help="--engine ray: actors, one loaded --model each.")] = 1,
+    output_format: Annotated[
+        str, typer.Option("--format", help="jsonl | parquet (--engine ray; --out is then a folder).")
+    ] = "jsonl",
 ) -> None:
-    """Perceive every frame of INPUT_DIR and write one JSON line per frame to --out."""
+    """Perceive every frame of INPUTS and write one JSON line per frame to --out."""
     console = Console(stderr=True)
+    if engine == "ray":
+        from service.ray_batch import main_ray
+
+        if url or offline or model is None:
+            raise typer.BadParameter("--engine ray runs the pipeline in Ray actors: give --model PATH, no --url")
+        summary, accuracy = main_ray(inputs, out, model, address, actors, output_format, console, progress)
+        return _finish(summary, accuracy, out, report, console)
+    if engine != "local" or output_format != "jsonl" or len(inputs) != 1:
+        raise typer.BadParameter("--engine local reads one folder and writes JSON lines; see --engine ray")
+    input_dir = Path(inputs[0])
     if offline == bool(url):
         raise typer.BadParameter("give --url (one or more) or --offline, not both")
     if offline and model is None:
@@ -335,11 +368,17 @@ def main(
     summary = asyncio.run(_run(backend, frames, out, concurrency, visualize, wait_ready, console, progress))
     if summary is None:
         raise typer.Exit(1)
+    _finish(summary, batch_accuracy(frames, out), out, report, console)
+
+
+def _finish(
+    summary: BatchSummary, accuracy: dict[str, Any] | None, out: Path, report: Path | None, console: Console
+) -> None:
+    """Print the summary and the accuracy report, write ``report``, exit 1 when any frame failed."""
     console.print(
         f"[bold]{summary.ok} ok, {summary.failed} failed, {summary.skipped} skipped[/] of {summary.frames} frames "
         f"in {summary.elapsed_s:.1f} s ({summary.fps:.1f} frames/s) -> {out}"
     )
-    accuracy = batch_accuracy(frames, out)
     if accuracy is not None:
         console.print(summary_table(accuracy))
         console.print(confusion_table(accuracy["confusion"]["object_class"], "Object class confusion"))

@@ -128,9 +128,11 @@ class _Request:
     data: dict[str, str]
 
     @classmethod
-    def build(cls, images: Sequence[ImageInput], options: dict[str, Any]) -> _Request:
+    def build(cls, images: Sequence[ImageInput | None], options: dict[str, Any]) -> _Request:
         files = {}
         for field, image in zip(_IMAGE_FIELDS, images, strict=True):
+            if image is None and field == "segments":  # mask-free: the service segments the frame
+                continue
             content = encode_image(image, field)
             files[field] = (field, content, _content_type(content))
         return cls(files=files, data={"options": json.dumps(options)})
@@ -205,7 +207,7 @@ class _Exchange:
         return self.backoff * 2**attempt
 
     @staticmethod
-    def perceive_request(rgb: ImageInput, depth: ImageInput, segments: ImageInput, options: dict) -> _Request:
+    def perceive_request(rgb: ImageInput, depth: ImageInput, segments: ImageInput | None, options: dict) -> _Request:
         return _Request.build((rgb, depth, segments), build_options(**options))
 
     def not_ready(self, timeout_s: float) -> ServiceUnavailable:
@@ -338,7 +340,7 @@ class AsyncPerceptionClient:
         raise AssertionError("unreachable: the last attempt returns or raises")
 
     async def perceive(
-        self, rgb: ImageInput, depth: ImageInput, segments: ImageInput, **options: Any
+        self, rgb: ImageInput, depth: ImageInput, segments: ImageInput | None = None, **options: Any
     ) -> PerceptionResponse:
         """See :meth:`PerceptionClient.perceive`."""
         request = self._exchange.perceive_request(rgb, depth, segments, options)

@@ -74,7 +74,7 @@ class FrameRequest:
     name: str
     rgb: bytes
     depth: bytes
-    segments: bytes
+    segments: bytes | None  # None: no mask, the service segments the frame itself
     options: dict[str, Any]
 
 
@@ -112,13 +112,17 @@ def load_options(files: FrameFiles) -> dict[str, Any]:
 
 
 def load_request(files: FrameFiles) -> FrameRequest:
-    """Read the frame's three images (as bytes, not decoded) and options."""
+    """Read the frame's images (as bytes, not decoded) and options; a frame without a segment mask is sent
+    mask-free (``segments`` None)."""
     images = {}
     for field in ("rgb", "depth", "segments"):
         path = getattr(files, field)
-        if not path.is_file():
+        if path.is_file():
+            images[field] = path.read_bytes()
+        elif field == "segments":
+            images[field] = None
+        else:
             raise FieldError(field, f"missing file {path.name}")
-        images[field] = path.read_bytes()
     return FrameRequest(name=files.name, options=load_options(files), **images)
 
 

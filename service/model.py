@@ -22,7 +22,19 @@ FORMAT_VERSION = "1"
 INPUT_NAME = "input"
 HEADS = ("object_class", "full_part", "reduced_part", "rotation")
 ROTATION_MODES = ("binned", "regression")
-_JSON_FIELDS = ("channels", "mean", "scale", "classes", "full_parts", "reduced_parts", "heads", "rotation")
+_JSON_FIELDS = (
+    "channels",
+    "mean",
+    "scale",
+    "classes",
+    "full_parts",
+    "reduced_parts",
+    "heads",
+    "rotation",
+    "segmenter",
+)
+#: Metadata keys a model file may leave out (older models): provenance, and the segmenter's parameters.
+_OPTIONAL_FIELDS = ("data_hash", "created", "command", "segmenter")
 
 
 class ModelError(ValueError):
@@ -34,8 +46,9 @@ class ModelMetadata:
     """What a model file says about itself.
 
     ``channels``: input channel names (``service.crops.CHANNELS``), ``mean``/``scale``: per-channel
-    normalisation statistics, ``heads``: output names present, ``rotation``: ``{"mode": "binned",
-    "bins": 36, "bin_width_degrees": 10.0}`` or ``{"mode": "regression"}`` (degrees).
+    normalisation statistics, ``heads``: output names present, ``classes``/``full_parts``/``reduced_parts``:
+    the closed or the open taxonomy of ``service.labels`` (:attr:`knows_unknown`), ``rotation``:
+    ``{"mode": "binned", "bins": 36, "bin_width_degrees": 10.0}`` or ``{"mode": "regression"}`` (degrees).
     """
 
     name: str
@@ -51,6 +64,9 @@ class ModelMetadata:
     data_hash: str = ""
     created: str = ""
     command: str = ""
+    #: Parameters of the bottom-up segmenter the model was trained with (``SegmenterParams.to_dict()``); the
+    #: service segments frames sent without a mask with them. Empty: the segmenter's defaults.
+    segmenter: dict = field(default_factory=dict)
 
     def to_properties(self) -> dict[str, str]:
         """As ONNX metadata properties: every value a string, JSON where structured."""
@@ -67,7 +83,7 @@ class ModelMetadata:
         values = {}
         for key in cls.__dataclass_fields__:
             if key not in props:
-                if key in ("data_hash", "created", "command"):
+                if key in _OPTIONAL_FIELDS:
                     continue
                 raise ModelError(f"model metadata is missing {key!r}")
             try:
@@ -88,13 +104,13 @@ class ModelMetadata:
             raise ModelError("model metadata 'scale' values must be positive")
         if not self.heads or any(h not in HEADS for h in self.heads):
             raise ModelError(f"model metadata 'heads' must be a non-empty list of {list(HEADS)}")
-        for key, expected in (
-            ("classes", labels.CLASSES),
-            ("full_parts", labels.FULL_PARTS),
-            ("reduced_parts", labels.REDUCED_PARTS),
-        ):
-            if tuple(getattr(self, key)) != expected:
-                raise ModelError(f"model metadata {key!r} does not match this service's taxonomy")
+        known = labels.taxonomy(labels.UNKNOWN in self.classes)
+        for key in ("classes", "full_parts", "reduced_parts"):
+            if tuple(getattr(self, key)) != getattr(known, key):
+                raise ModelError(
+                    f"model metadata {key!r} matches neither of this service's taxonomies "
+                    f"(closed: 8 classes, 28 full parts, 16 reduced parts; open: each with 'unknown' appended)"
+                )
         if "rotation" in self.heads:
             mode = self.rotation.get("mode")
             if mode not in ROTATION_MODES:
@@ -103,6 +119,16 @@ class ModelMetadata:
                 bins, width = self.rotation.get("bins"), self.rotation.get("bin_width_degrees")
                 if not isinstance(bins, int) or bins < 2 or not width or abs(bins * width - 360) > 1e-6:
                     raise ModelError("model metadata 'rotation' needs integer 'bins' x 'bin_width_degrees' = 360")
+
+    @property
+    def knows_unknown(self) -> bool:
+        """Whether the model answers ``unknown`` (the open taxonomy of ``service.labels``; 1.2.0 does not)."""
+        return labels.UNKNOWN in self.classes
+
+    @property
+    def taxonomy(self) -> labels.Taxonomy:
+        """The model's taxonomy (validated: ``labels.OPEN`` or ``labels.CLOSED``)."""
+        return labels.taxonomy(self.knows_unknown)
 
     def output_width(self, head: str) -> int:
         """Number of columns the graph's output ``head`` must have."""

@@ -18,6 +18,8 @@ from service.labels import FULL_PARTS
 
 SegmentId = Annotated[int, Field(ge=1, le=65535)]
 _LIMIT = 1e6  # sane magnitude bound for intrinsics, pixels
+_MIN_FOCAL = 1.0  # pixels: a shorter focal length would see more than a half-space
+_MIN_DEPTH_SCALE = 1e-3  # depth units per metre: one unit = 1 km
 _DEFAULT = Intrinsics()
 
 
@@ -26,8 +28,12 @@ class PerceiveOptions(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    fx: float = Field(default=_DEFAULT.fx, gt=0, le=_LIMIT, allow_inf_nan=False, description="Focal length x, pixels.")
-    fy: float = Field(default=_DEFAULT.fy, gt=0, le=_LIMIT, allow_inf_nan=False, description="Focal length y, pixels.")
+    fx: float = Field(
+        default=_DEFAULT.fx, ge=_MIN_FOCAL, le=_LIMIT, allow_inf_nan=False, description="Focal length x, pixels."
+    )
+    fy: float = Field(
+        default=_DEFAULT.fy, ge=_MIN_FOCAL, le=_LIMIT, allow_inf_nan=False, description="Focal length y, pixels."
+    )
     cx: float = Field(
         default=_DEFAULT.cx, ge=-_LIMIT, le=_LIMIT, allow_inf_nan=False, description="Principal point x, pixels."
     )
@@ -36,7 +42,7 @@ class PerceiveOptions(BaseModel):
     )
     depth_scale: float = Field(
         default=DEFAULT_DEPTH_SCALE,
-        gt=0,
+        ge=_MIN_DEPTH_SCALE,
         le=_LIMIT,
         allow_inf_nan=False,
         description="Depth image units per metre (1000 = millimetres).",
@@ -48,6 +54,11 @@ class PerceiveOptions(BaseModel):
         examples=[[[1, 2, 3], [4, 5]]],
     )
     top_k: int = Field(default=3, ge=1, le=len(FULL_PARTS), description="Full-part candidates listed per part.")
+    return_segmentation: bool = Field(
+        default=False,
+        description="Also answer the segment mask (`segmentation`) when `segments` was sent; a frame sent "
+        "without `segments` always gets the service's own.",
+    )
 
     def intrinsics(self) -> Intrinsics:
         return Intrinsics(fx=self.fx, fy=self.fy, cx=self.cx, cy=self.cy)

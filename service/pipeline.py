@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable, Generator, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +37,9 @@ from service.results import (
     PartResult,
     PerceptionResponse,
     RotationResult,
+    SegmentationImage,
 )
+from service.segmentation import SegmenterParams, segment_frame
 
 #: Segments smaller than this many pixels are reported as ``too_small`` and not classified.
 MIN_PIXELS = 16
@@ -70,23 +72,25 @@ class Frame:
     """One decoded frame.
 
     ``intensity``: (H, W) uint8 grey. ``depth``: (H, W) uint16, ``depth_scale`` units per metre, 0 = no
-    reading. ``segments``: (H, W) integer segment ids, 0 = not part of an object. ``intrinsics``: pixels.
+    reading. ``segments``: (H, W) integer segment ids, 0 = not part of an object; None: the pipeline segments
+    the frame itself (:mod:`service.segmentation`). ``intrinsics``: pixels.
     """
 
     intensity: np.ndarray
     depth: np.ndarray
-    segments: np.ndarray
+    segments: np.ndarray | None
     intrinsics: Intrinsics = field(default_factory=Intrinsics)
     depth_scale: float = DEFAULT_DEPTH_SCALE
 
 
 @dataclass(frozen=True)
 class EncodedFrame:
-    """One frame as a client sends it: the image files' bytes (PNG / JPEG) and the validated options."""
+    """One frame as a client sends it: the image files' bytes (PNG / JPEG / .npy) and the validated options;
+    ``segments`` None: the pipeline segments the frame itself."""
 
     rgb: bytes
     depth: bytes
-    segments: bytes
+    segments: bytes | None
     options: PerceiveOptions = field(default_factory=PerceiveOptions)
 
 
@@ -113,6 +117,8 @@ class _Object:
     segment_ids: list[int]
     parts: list[_Part]
     box: tuple[int, int, int]  # the square crop window (u0, v0, side), image pixels
+    bbox: list[int]  # [u0, v0, u1, v1] of its pixels, u1 and v1 exclusive
+    centroid_m: list[float] | None  # median of its points, metres, camera frame
 
     @property
     def rows(self) -> list[int]:
@@ -129,9 +135,12 @@ class Prepared:
     unassigned: list[int]
     rows: int  # parts to classify
     timings_ms: dict[str, float]
+    segmented: bool = False  # the pipeline made ``frame.segments`` itself
 
 
 def _check_frame(frame: Frame) -> None:
+    if frame.segments is None:
+        raise FieldError("segments", "the frame has no segment mask to plan from")
     if frame.intensity.ndim != 2 or frame.depth.ndim != 2 or frame.segments.ndim != 2:
         raise FieldError("rgb", "intensity, depth and segments must be single-channel 2-D images")
     if frame.depth.shape != frame.segments.shape:
@@ -220,17 +229,25 @@ class Perceiver:
         self.min_depth_fraction = min_depth_fraction
         self.limits = limits
         self.observe = observe
+        self.segmenter_params = (
+            SegmenterParams.from_dict(self.meta.segmenter) if self.meta.segmenter else SegmenterParams()
+        )
         self.needs_depth = bool(_DEPTH_CHANNELS & set(self.meta.channels))
         self.needs_normals = any(c.startswith("normal_") for c in self.meta.channels)
 
     # -- the drivers ------------------------------------------------------------------------------
 
     def perceive(
-        self, frame: Frame | EncodedFrame, objects: Sequence[Sequence[int]] | None = None, top_k: int | None = None
+        self,
+        frame: Frame | EncodedFrame,
+        objects: Sequence[Sequence[int]] | None = None,
+        top_k: int | None = None,
+        return_segmentation: bool = False,
     ) -> PerceptionResponse:
         """The whole pipeline for one frame in the calling thread. An :class:`EncodedFrame` is decoded first and
-        brings its own ``objects`` and ``top_k`` (the arguments override them)."""
-        stages = self._stages(frame, objects, top_k)
+        brings its own ``objects``, ``top_k`` and ``return_segmentation`` (the arguments override them). A
+        frame without segments is segmented first (``timings_ms["segment"]``; the answer's ``segmentation``)."""
+        stages = self._stages(frame, objects, top_k, return_segmentation)
         result = None
         try:
             while True:
@@ -253,12 +270,13 @@ class Perceiver:
         offload: Callable[..., Awaitable[Any]],
         objects: Sequence[Sequence[int]] | None = None,
         top_k: int | None = None,
+        return_segmentation: bool = False,
     ) -> PerceptionResponse:
         """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs each CPU step (e.g. in a thread
         pool; the three image decodes side by side), ``predict(inputs)`` each model call."""
         import asyncio
 
-        stages = self._stages(frame, objects, top_k)
+        stages = self._stages(frame, objects, top_k, return_segmentation)
         result = None
         try:
             while True:
@@ -278,28 +296,33 @@ class Perceiver:
 
     # -- the stages, written once -----------------------------------------------------------------
 
-    def _stages(self, frame: Frame | EncodedFrame, objects, top_k) -> _Stages:
+    def _stages(self, frame: Frame | EncodedFrame, objects, top_k, return_segmentation: bool) -> _Stages:
         t_start = time.perf_counter()
         timings: dict[str, float] = {}
         if isinstance(frame, EncodedFrame):
             options = frame.options
             objects = options.objects if objects is None else objects
             top_k = options.top_k if top_k is None else top_k
+            return_segmentation = options.return_segmentation or return_segmentation
             limit = self.limits.max_pixels
             t0 = time.perf_counter()
-            intensity, depth, segments = yield _RunAll(
-                (
-                    _Run(decode_intensity, (frame.rgb, limit)),
-                    _Run(decode_depth, (frame.depth, limit)),
-                    _Run(decode_segments, (frame.segments, limit)),
-                )
-            )
+            decodes = [_Run(decode_intensity, (frame.rgb, limit)), _Run(decode_depth, (frame.depth, limit))]
+            if frame.segments is not None:
+                decodes.append(_Run(decode_segments, (frame.segments, limit)))
+            intensity, depth, *segments = yield _RunAll(tuple(decodes))
             timings["decode"] = (time.perf_counter() - t0) * 1000
-            frame = Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale)
+            frame = Frame(
+                intensity, depth, segments[0] if segments else None, options.intrinsics(), options.depth_scale
+            )
         top_k = 3 if top_k is None else top_k
 
+        segmented = frame.segments is None
+        if segmented:
+            t0 = time.perf_counter()
+            frame, objects = yield _Run(self.segment, (frame,))
+            timings["segment"] = (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
-        prepared = yield _Run(self.preprocess, (frame, objects))
+        prepared = yield _Run(self.preprocess, (frame, objects, segmented))
         chunks = self.input_chunks(prepared)
         preprocess_ms = (time.perf_counter() - t0) * 1000
         model_ms = queue_ms = 0.0
@@ -320,6 +343,8 @@ class Perceiver:
         outputs = {h: np.concatenate([p[h] for p in parts]) for h in parts[0]} if parts else self._no_outputs()
         prepared.timings_ms.update(timings)
         response = self.postprocess(prepared, outputs, top_k)
+        if segmented or return_segmentation:
+            response.segmentation = yield _Run(SegmentationImage.from_array, (frame.segments,))
         response.timings_ms["total"] = (time.perf_counter() - t_start) * 1000
         if self.observe is not None:
             self.observe(response, sum(len(o.parts) for o in prepared.objects))
@@ -328,11 +353,25 @@ class Perceiver:
     def _no_outputs(self) -> Outputs:
         return {h: np.zeros((0, self.meta.output_width(h)), np.float32) for h in self.meta.heads}
 
+    # -- segment (frames sent without a mask) ----------------------------------------------------
+
+    def segment(self, frame: Frame) -> tuple[Frame, list[list[int]]]:
+        """The frame with the segments the bottom-up segmenter finds (with the model's segmenter parameters),
+        and its objects. A depth image without any valid reading is a :class:`FieldError` naming ``depth``."""
+        if frame.depth.ndim != 2:
+            raise FieldError("depth", "must be a single-channel 2-D image")
+        z = depth_to_metres(frame.depth, frame.depth_scale)
+        found = segment_frame(z, frame.intrinsics, self.segmenter_params)
+        return replace(frame, segments=found.segments), found.objects
+
     # -- preprocess -------------------------------------------------------------------------------
 
-    def preprocess(self, frame: Frame, objects: Sequence[Sequence[int]] | None = None) -> Prepared:
+    def preprocess(
+        self, frame: Frame, objects: Sequence[Sequence[int]] | None = None, segmented: bool = False
+    ) -> Prepared:
         """Validate the frame and plan its work from the object pixels alone (most of a frame is background):
-        segment sizes, the bounds of :class:`Limits`, object grouping, crop boxes, which parts are classified."""
+        segment sizes, the bounds of :class:`Limits`, object grouping, crop boxes and boxes, centroids, which
+        parts are classified. ``segmented``: the segments are the pipeline's own, so none found is no error."""
         t0 = time.perf_counter()
         _check_frame(frame)
         w = frame.segments.shape[1]
@@ -345,7 +384,7 @@ class Perceiver:
                 "segments", f"has {present.size} segments, more than the limit of {self.limits.max_segments}"
             )
         pixels = {int(i): int(counts[i]) for i in present}
-        groups = group_objects(list(pixels), objects)
+        groups = [] if segmented and not pixels else group_objects(list(pixels), objects)
         for k, group in enumerate(groups):
             if len(group) > self.limits.max_segments_per_object:
                 raise FieldError(
@@ -358,23 +397,27 @@ class Perceiver:
         if self.needs_depth:
             with_depth = np.bincount(ids_at[frame.depth.ravel()[where] > 0], minlength=len(counts))
 
+        z = depth_to_metres(frame.depth, frame.depth_scale)
         planned, row = [], 0
         for group in groups:
             member = np.zeros(len(counts), dtype=bool)
             member[group] = True
             at = where[member[ids_at]]
-            cols = at % w
-            box = square_box(int(at[0] // w), int(at[-1] // w) + 1, int(cols.min()), int(cols.max()) + 1)
+            rows, cols = at // w, at % w
+            v0, v1, u0, u1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
+            box = square_box(v0, v1, u0, u1)
             parts = []
             for sid in group:
                 part = self._screen(sid, pixels[sid], with_depth[sid] if self.needs_depth else pixels[sid])
                 if part.status == "classified":
                     part.row, row = row, row + 1
                 parts.append(part)
-            planned.append(_Object(group, parts, box))
-        z = depth_to_metres(frame.depth, frame.depth_scale)
+            centroid = _centroid(z.ravel()[at], rows, cols, frame.intrinsics)
+            planned.append(_Object(group, parts, box, [u0, v0, u1, v1], centroid))
         timings = {"preprocess": (time.perf_counter() - t0) * 1000}
-        return Prepared(frame=frame, z=z, objects=planned, unassigned=unassigned, rows=row, timings_ms=timings)
+        return Prepared(
+            frame=frame, z=z, objects=planned, unassigned=unassigned, rows=row, timings_ms=timings, segmented=segmented
+        )
 
     def _screen(self, segment_id: int, pixels: int, with_depth: int) -> _Part:
         """Whether a segment is classified, or why not."""
@@ -454,7 +497,14 @@ class Perceiver:
             )
             if "rotation" in outputs:
                 rotation = self._rotation(outputs["rotation"][rows], weights)
-        return ObjectResult(segment_ids=obj.segment_ids, object_class=object_class, rotation=rotation, parts=parts)
+        return ObjectResult(
+            segment_ids=obj.segment_ids,
+            bbox=obj.bbox,
+            centroid_m=obj.centroid_m,
+            object_class=object_class,
+            rotation=rotation,
+            parts=parts,
+        )
 
     def _part_result(self, part: _Part, outputs: Outputs, top_k: int, weight: float) -> PartResult:
         meta = self.meta
@@ -482,6 +532,17 @@ class Perceiver:
         degrees, best, probability = fuse_rotation(values, weights, mode)
         width = float(self.meta.rotation["bin_width_degrees"]) if mode == "binned" else None
         return RotationResult(degrees=degrees, bin=best, bin_width_degrees=width, probability=probability)
+
+
+def _centroid(z: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: Intrinsics) -> list[float] | None:
+    """Median camera-frame point [x, y, z] (metres) of pixels (rows, cols) with depth ``z`` (NaN = none)."""
+    valid = np.isfinite(z)
+    if not valid.any():
+        return None
+    z, rows, cols = z[valid], rows[valid], cols[valid]
+    x = (cols - k.cx) * z / k.fx
+    y = (rows - k.cy) * z / k.fy
+    return [float(np.median(x)), float(np.median(y)), float(np.median(z))]
 
 
 def _unclassified(part: _Part) -> PartResult:

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import base64
 from typing import Literal
 
+import cv2
+import numpy as np
 from pydantic import BaseModel, Field
 
 PartStatus = Literal["classified", "too_small", "no_depth"]
@@ -47,6 +50,19 @@ class RotationResult(BaseModel):
 
 class ObjectResult(BaseModel):
     segment_ids: list[int] = Field(examples=[[1, 2, 3]])
+    bbox: list[int] = Field(
+        min_length=4,
+        max_length=4,
+        description="The object's pixels' box `[u0, v0, u1, v1]` in image pixels; u1 and v1 exclusive.",
+        examples=[[212, 96, 431, 402]],
+    )
+    centroid_m: list[float] | None = Field(
+        min_length=3,
+        max_length=3,
+        description="Median of the object's points `[x, y, z]`, metres, camera frame (x right, y down, z forward); "
+        "null when none of its pixels has depth.",
+        examples=[[0.12, -0.05, 1.84]],
+    )
     object_class: ObjectClassResult | None = Field(description="Null when no part could be classified.")
     rotation: RotationResult | None = Field(description="Null without a rotation head or classified part.")
     parts: list[PartResult]
@@ -57,9 +73,40 @@ class ModelInfo(BaseModel):
     version: str = Field(examples=["1.0.0"])
 
 
+class SegmentationImage(BaseModel):
+    """A segment mask as the answer carries it: a 16-bit single-channel PNG, base64, 0 = no object, k = the
+    segment id that ``parts[].segment_id`` refers to."""
+
+    encoding: Literal["png16"] = "png16"
+    width: int = Field(ge=1, examples=[640])
+    height: int = Field(ge=1, examples=[480])
+    data: str = Field(description="Base64 of the PNG file.")
+
+    @classmethod
+    def from_array(cls, segments: np.ndarray) -> SegmentationImage:
+        """Encode (H, W) non-negative integer segment ids below 65,536."""
+        ok, png = cv2.imencode(".png", np.ascontiguousarray(segments, dtype=np.uint16))
+        if not ok:
+            raise ValueError("OpenCV could not encode the segmentation as PNG")
+        h, w = segments.shape
+        return cls(width=w, height=h, data=base64.b64encode(png.tobytes()).decode("ascii"))
+
+    def to_array(self) -> np.ndarray:
+        """The (height, width) uint16 segment ids."""
+        image = cv2.imdecode(np.frombuffer(base64.b64decode(self.data), np.uint8), cv2.IMREAD_UNCHANGED)
+        if image is None or image.shape != (self.height, self.width):
+            raise ValueError("the segmentation is not a PNG of the stated size")
+        return image.astype(np.uint16, copy=False)
+
+
 class PerceptionResponse(BaseModel):
     model: ModelInfo
     objects: list[ObjectResult]
+    segmentation: SegmentationImage | None = Field(
+        default=None,
+        description="The segment mask the answer refers to: always when the service segmented the frame itself "
+        "(no `segments` sent), on request (`return_segmentation`) otherwise.",
+    )
     unassigned_segment_ids: list[int] = Field(
         default_factory=list, description="Segment ids present in the mask but listed in no object of `objects`."
     )

@@ -187,7 +187,7 @@ def test_openapi_documents_both_media_types_and_examples():
     doc = openapi_document()
     content = doc["paths"]["/v1/perceive"]["post"]["requestBody"]["content"]
     assert set(content) == {"multipart/form-data", "application/json"}
-    assert content["multipart/form-data"]["schema"]["required"] == ["rgb", "depth", "segments"]
+    assert content["multipart/form-data"]["schema"]["required"] == ["rgb", "depth"]
     assert "PerceiveOptions" in doc["components"]["schemas"]
     for path, operations in doc["paths"].items():
         for method, operation in operations.items():

@@ -25,7 +25,7 @@ def _error(response, status: int, field: str | None, contains: str = "") -> None
     assert contains.lower() in error["message"].lower(), error
 
 
-@pytest.mark.parametrize("missing", ["rgb", "depth", "segments"])
+@pytest.mark.parametrize("missing", ["rgb", "depth"])
 def test_missing_image_field(client, missing):
     files = {k: v for k, v in FILES.items() if k != missing}
     _error(client.post("/v1/perceive", **multipart(files)), 422, missing, "missing")
@@ -70,9 +70,9 @@ def test_empty_mask(client):
         ({"objects": [[1, 7]]}, "options.objects", "absent"),
         ({"objects": [[1], [1, 2]]}, "options.objects", "repeats"),
         ({"objects": [[]]}, "options.objects.0", "at least 1"),
-        ({"fx": 0}, "options.fx", "greater than 0"),
-        ({"fy": -3}, "options.fy", "greater than 0"),
-        ({"depth_scale": 0}, "options.depth_scale", "greater than 0"),
+        ({"fx": 0.5}, "options.fx", "greater than or equal to 1"),
+        ({"fy": -3}, "options.fy", "greater than or equal to 1"),
+        ({"depth_scale": 0}, "options.depth_scale", "greater than or equal to 0.001"),
         ({"top_k": 0}, "options.top_k", "greater than or equal to 1"),
         ({"top_k": 29}, "options.top_k", "less than or equal to 28"),
         ({"colour": True}, "options.colour", "extra"),
@@ -85,8 +85,10 @@ def test_bad_options(client, options, field, contains):
     _error(client.post("/v1/perceive", **multipart(FILES, options)), 422, field, contains)
 
 
-def test_tiny_depth_scale_gives_non_finite_inputs(client):
-    _error(client.post("/v1/perceive", **multipart(FILES, {"depth_scale": 1e-300})), 422, "options", "non-finite")
+def test_physically_meaningless_depth_scale_is_refused_before_any_arithmetic(client):
+    _error(
+        client.post("/v1/perceive", **multipart(FILES, {"depth_scale": 1e-300})), 422, "options.depth_scale", "0.001"
+    )
 
 
 def test_image_sent_as_text_field_and_unknown_field(client):

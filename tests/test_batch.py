@@ -83,6 +83,7 @@ class TruthServer:
             "model": {"name": "truth", "version": "1"},
             "objects": [
                 {"segment_ids": [p["segment_id"] for p in parts], "rotation": rotation, "parts": parts,
+                 "bbox": [0, 0, 10, 10], "centroid_m": None,
                  "object_class": {"label": cls, "probability": 1.0, "votes": {cls: 1.0}}}
             ],
             "timings_ms": {"model": 0.1},

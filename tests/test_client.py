@@ -30,6 +30,8 @@ ANSWER = {
     "objects": [
         {
             "segment_ids": [1],
+            "bbox": [0, 0, 10, 10],
+            "centroid_m": [0.0, 0.0, 1.5],
             "object_class": {"label": "chair", "probability": 0.9, "votes": {"chair": 0.9, "lamp": 0.1}},
             "rotation": None,
             "parts": [

@@ -35,6 +35,8 @@ def _scene():
             "objects": [
                 {
                     "segment_ids": [1, 2, 3],
+                    "bbox": [130, 20, 290, 140],
+                    "centroid_m": None,
                     "object_class": {"label": "chair", "probability": 0.9, "votes": {"chair": 0.9}},
                     "rotation": {"degrees": 125.0, "bin": 12, "bin_width_degrees": 10.0, "probability": 0.4},
                     "parts": [_part(1, "chair.seat"), _part(2, "chair.back"), _part(3, None, pixels=20)],

@@ -18,16 +18,22 @@ from service.options import PerceiveOptions, first_error, parse_options
 from service.pipeline import EncodedFrame
 
 IMAGE_FIELDS = ("rgb", "depth", "segments")
+#: Image fields a request may leave out: without ``segments`` the service segments the frame itself.
+OPTIONAL_FIELDS = ("segments",)
 
 
 class PerceiveJSONRequest(BaseModel):
-    """``POST /v1/perceive`` as JSON: the three images as base64 of their PNG/JPEG files."""
+    """``POST /v1/perceive`` as JSON: the images as base64 of their PNG / JPEG / .npy files."""
 
     model_config = ConfigDict(extra="forbid")
 
     rgb: str = Field(description="Base64 of an 8-bit PNG or JPEG, 1 or 3 channels.")
     depth: str = Field(description="Base64 of a single-channel 16-bit PNG.")
-    segments: str = Field(description="Base64 of a single-channel 8- or 16-bit PNG, the size of `depth`.")
+    segments: str | None = Field(
+        default=None,
+        description="Base64 of a single-channel 8- or 16-bit PNG, the size of `depth`; left out, the service "
+        "segments the frame itself.",
+    )
     options: PerceiveOptions | None = None
 
 
@@ -39,6 +45,9 @@ async def parse_multipart(form: FormData) -> EncodedFrame:
     files = {}
     for name in IMAGE_FIELDS:
         values = form.getlist(name)
+        if not values and name in OPTIONAL_FIELDS:
+            files[name] = None
+            continue
         if not values:
             raise FieldError(name, "required form field is missing")
         if len(values) > 1:
@@ -68,6 +77,9 @@ def parse_json(body: bytes) -> EncodedFrame:
         raise FieldError(field, message) from None
     files = {}
     for name in IMAGE_FIELDS:
+        if getattr(request, name) is None:
+            files[name] = None
+            continue
         try:
             files[name] = base64.b64decode(getattr(request, name), validate=True)
         except (binascii.Error, ValueError) as exc:

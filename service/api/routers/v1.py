@@ -42,6 +42,8 @@ _PERCEPTION_EXAMPLE = {
     "objects": [
         {
             "segment_ids": [1, 2],
+            "bbox": [212, 96, 431, 402],
+            "centroid_m": [0.12, -0.05, 1.84],
             "object_class": {"label": "chair", "probability": 0.81, "votes": {"chair": 0.81, "lamp": 0.05}},
             "rotation": {"degrees": 125.0, "bin": 12, "bin_width_degrees": 10.0, "probability": 0.42},
             "parts": [
@@ -89,7 +91,7 @@ _PERCEPTION_EXAMPLE = {
 
 _MULTIPART_SCHEMA = {
     "type": "object",
-    "required": ["rgb", "depth", "segments"],
+    "required": ["rgb", "depth"],
     "properties": {
         "rgb": {"type": "string", "format": "binary", "description": "8-bit PNG or JPEG, 1 or 3 channels."},
         "depth": {
@@ -100,7 +102,10 @@ _MULTIPART_SCHEMA = {
         "segments": {
             "type": "string",
             "format": "binary",
-            "description": "Single-channel 8- or 16-bit PNG, size of `depth`; 0 = no object, k = segment k.",
+            "description": (
+                "Single-channel 8- or 16-bit PNG, size of `depth`; 0 = no object, k = segment k. Optional: "
+                "without it the service segments the frame itself and answers its `segmentation`."
+            ),
         },
         "options": {
             "type": "string",
@@ -154,9 +159,11 @@ async def _read_request(request: Request, state: ServiceState) -> EncodedFrame:
     response_model=PerceptionResponse,
     summary="Recognise the objects of one RGB-D frame through their parts",
     description=(
-        "Send the frame as `multipart/form-data` (image files) or as `application/json` (base64 images). "
-        "Every segment of the mask gets an answer: classified parts carry labels, too small segments and "
-        "segments without depth carry a `reason`. Errors name the field at fault."
+        "Send the frame as `multipart/form-data` (image files) or as `application/json` (base64 images), "
+        "with or without a segment mask: without one the service finds the objects and their parts itself "
+        "and answers its `segmentation`. Every segment gets an answer: classified parts carry labels, too "
+        "small segments and segments without depth carry a `reason`; every object its box, centroid, class "
+        "and rotation. Errors name the field at fault."
     ),
     openapi_extra=PERCEIVE_REQUEST_BODY,
     responses={
