@@ -46,7 +46,7 @@ def test_served_inputs_equal_the_stored_shard(generated, tmp_path):
 
     prepared, served = [], []
     serve_preprocess, serve_predict = perceiver.preprocess, perceiver.model.predict
-    perceiver.preprocess = lambda frame, objects: prepared.append(serve_preprocess(frame, objects)) or prepared[-1]
+    perceiver.preprocess = lambda *args: prepared.append(serve_preprocess(*args)) or prepared[-1]
     perceiver.model.predict = lambda inputs: served.append(inputs) or serve_predict(inputs)
 
     frames = [f for f in list_frames(generated / "frames") if f.name.startswith("train-")]

@@ -16,7 +16,9 @@ from training.config import TrainConfig
 
 runner = CliRunner()
 #: Non-default values of the string fields that must be one of a few choices.
-_CHOICES = {"rotation_mode": "regression", "optimizer": "sgd", "out": "runs/elsewhere"}
+_CHOICES = {"rotation_mode": "regression", "optimizer": "sgd", "out": "runs/elsewhere", "taxonomy": "closed"}
+#: Non-default tuple values (a tuple field without one here gets ``("x",)``, a one-item list).
+_TUPLES = {"inputs": ("mask", "depth"), "heads": ("full_part", "rotation"), "conv_channels": (8, 12)}
 
 
 @pytest.fixture(scope="module")
@@ -41,13 +43,12 @@ def _other_value(name: str, kind, default):
     if name in _CHOICES:
         return _CHOICES[name], _CHOICES[name]
     if typing.get_origin(kind) is tuple:
-        value = {"inputs": ("mask", "depth"), "heads": ("full_part", "rotation"), "conv_channels": (8, 12)}[name]
+        value = _TUPLES.get(name, ("x",))
         return value, ",".join(map(str, value))
     base = typing.get_args(kind)[0] if default is None else kind
     if default is None:
-        value = base(3)
-    else:
-        value = (2 * default or 1) if base is int else default + 0.25
+        return base(3), str(base(3))
+    value = (2 * default or 1) if base is int else default + 0.25
     return value, str(value)
 
 
@@ -65,6 +66,10 @@ def test_every_config_field_reaches_the_config(data, captured):
         if f.name in ("data", "command"):
             continue
         value, text = _other_value(f.name, kinds[f.name], f.default)
+        if f.name.endswith("_data"):  # more dataset folders: they must hold data
+            value, text = (str(data),), str(data)
+        if f.name == "init_from":  # a file the command checks exists (it is read only when training)
+            value = text = str(data / "manifest.json")
         assert value != f.default, f.name
         args += ["--" + f.name.replace("_", "-"), text]
         expected[f.name] = value
