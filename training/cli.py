@@ -70,6 +70,9 @@ def generate(
         "single", "--scenes-kind", help="single (one object alone, the paper's) | room (training.rooms)."
     ),
     classes: str | None = typer.Option(None, "--classes", help="Comma-separated subset of classes."),
+    segmenter_masks: bool = typer.Option(
+        False, "--segmenter-masks", help="Also add rows segmented by the service's bottom-up segmenter (shards only)."
+    ),
     coseg: Path | None = typer.Option(None, "--coseg", help="Render COSEG shapes (DIR/shapes, DIR/gt) as frames."),
     class_name: str = typer.Option("chair", "--class", help="Class of the COSEG shapes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -90,6 +93,7 @@ def generate(
         )
         if scenes == 0 and not (test_scenes or val_scenes):
             _fail("--scenes 0 generates only the splits given by --test-scenes / --val-scenes: give one", code=2)
+    from service.segmentation import SegmenterParams
     from training.kinect import KinectNoise
     from training.segmenter import SegmenterConfig
 
@@ -117,6 +121,7 @@ def generate(
         noise=noise,
         segmenter=segmenter,
         scenes_kind=scenes_kind,
+        segmenter_masks=SegmenterParams() if segmenter_masks else None,
     )
     manifest = data_engine.generate(out, settings, workers, frames, _parse_shard(shard), progress)
     if manifest is None:
@@ -222,8 +227,11 @@ def train(
         cfg.net_config()
     except ValueError as exc:
         _fail(str(exc))
-    for split in ("train", "val"):
-        _require_split(Path(cfg.data), split)
+    for data_dir in cfg.data_dirs:
+        for split in ("train", "val"):
+            _require_split(Path(data_dir), split)
+    if cfg.init_from and not Path(cfg.init_from).is_file():
+        _fail(f"--init-from: model not found: {cfg.init_from}")
     if resume and not (Path(cfg.out) / trainer.CHECKPOINT).is_file():
         _fail(f"--resume: no checkpoint {Path(cfg.out) / trainer.CHECKPOINT} to continue")
     if lr_sweep:

@@ -16,6 +16,9 @@ Layout of a dataset directory ``DIR``:
   for the same settings whatever the number of workers or the sharding.
 - Room scenes (``Settings.scenes_kind = "room"``, ``training.rooms``): one shard row per segmented object
   plus ``object_*`` and ``part_class`` arrays; frames add ``objects`` and per-pixel truth (docs/conventions.md).
+- With ``Settings.segmenter_masks`` (``--segmenter-masks``): rows from the bottom-up segmenter
+  (``service.segmentation``) follow each shard's corrupted-truth rows, with ``row_mask_source``, ``row_purity``
+  and ``part_purity`` (``training.segmenter_masks``, docs/conventions.md); frames keep the corrupted-truth masks.
 - ``DIR/settings.json``: the generator settings (a resumed or sharded run must use the same ones).
 - ``DIR/manifest.json``: written once every shard exists: version, seed, counts, instances per
   split, settings, shard list and ``data_hash`` (sha256 over the shard files in order).
@@ -47,11 +50,13 @@ import numpy as np
 from service.camera import depth_to_metres
 from service.crops import CROP_SIZE, ObjectCrop, crop_object
 from service.labels import CLASS_INDEX, CLASSES, FULL_PARTS
+from service.segmentation import SegmenterParams
 from training.appearance import AppearanceConfig, randomise_appearance
 from training.kinect import STRUCTURED_LIGHT_FIELDS, KinectNoise, apply_noise
 from training.render import RenderedFrame, RenderTarget, SceneConfig, prepare, render, sample_scene
 from training.rooms import RoomConfig, RoomSample, make_room_scene, part_name
 from training.segmenter import SegmenterConfig, segment
+from training.segmenter_masks import add_segmenter_rows
 from training.shapes.distractors import KINDS, DistractorSpec
 
 FORMAT_VERSION = 1
@@ -105,6 +110,8 @@ class Settings:
     instances_per_kind: int = INSTANCES_PER_KIND
     #: Domain randomisation of the intensity image (``training.appearance``), off by default.
     appearance: AppearanceConfig = AppearanceConfig()
+    #: Also make rows from ``service.segmentation.segment_frame`` with these parameters (None: off).
+    segmenter_masks: SegmenterParams | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.classes) - set(CLASSES)
@@ -127,6 +134,8 @@ class Settings:
                 del data[key]
         if not self.appearance.enabled:
             del data["appearance"]
+        if self.segmenter_masks is None:
+            del data["segmenter_masks"]
         for key in STRUCTURED_LIGHT_FIELDS:  # the sensor extensions, left out at their defaults
             if data["noise"][key] == getattr(KinectNoise(), key):
                 del data["noise"][key]
@@ -152,6 +161,7 @@ class Settings:
             kinds=tuple(data.get("kinds", KINDS)),
             instances_per_kind=data.get("instances_per_kind", INSTANCES_PER_KIND),
             appearance=AppearanceConfig(**tuples(data.get("appearance", {}))),
+            segmenter_masks=SegmenterParams.from_dict(data["segmenter_masks"]) if "segmenter_masks" in data else None,
         )
 
 
@@ -491,7 +501,10 @@ def generate_shard(out: Path, settings: Settings, split: str, k: int, specs: Seq
             if frames:
                 write_room_frame(out / "frames", f"{split}-{index:06d}", sample)
             rooms.append(sample)
-        _write_npz(shard_path(out, split, k), room_shard_arrays(rooms))
+        arrays = room_shard_arrays(rooms)
+        if settings.segmenter_masks is not None:
+            add_segmenter_rows(arrays, rooms, settings.segmenter_masks)
+        _write_npz(shard_path(out, split, k), arrays)
         return len(rooms)
     samples = []
     for offset, spec in enumerate(specs):
@@ -507,7 +520,10 @@ def generate_shard(out: Path, settings: Settings, split: str, k: int, specs: Seq
         if frames:
             write_frame(out / "frames", f"{split}-{index:06d}", sample)
         samples.append(sample)
-    _write_npz(shard_path(out, split, k), shard_arrays(samples))
+    arrays = shard_arrays(samples)
+    if settings.segmenter_masks is not None:
+        add_segmenter_rows(arrays, samples, settings.segmenter_masks)
+    _write_npz(shard_path(out, split, k), arrays)
     return len(samples)
 
 
