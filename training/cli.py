@@ -227,11 +227,8 @@ def train(
         cfg.net_config()
     except ValueError as exc:
         _fail(str(exc))
-    for data_dir in cfg.data_dirs:
-        for split in ("train", "val"):
-            _require_split(Path(data_dir), split)
-    if cfg.init_from and not Path(cfg.init_from).is_file():
-        _fail(f"--init-from: model not found: {cfg.init_from}")
+    for split in ("train", "val"):
+        _require_split(Path(cfg.data), split)
     if resume and not (Path(cfg.out) / trainer.CHECKPOINT).is_file():
         _fail(f"--resume: no checkpoint {Path(cfg.out) / trainer.CHECKPOINT} to continue")
     if lr_sweep:
