@@ -6,7 +6,7 @@ Rules for what is not an object (sizes in full-resolution pixels):
   table the plane fit missed), or touching it while thinner than ``sliver_width_px`` (a sliver of wall).
 
 Fragments split off an object by occlusion (back legs behind a seat, a stem under an overhang) join the
-object in front of them when they are near it in the image, behind it, much smaller, and their footprint
+object in front of them when they are near it in the image, behind it, not much larger, and their footprint
 on the support plane lies within the object's footprint grown by ``join_margin_m``: a desk behind a chair
 does not stand within the chair's footprint, the chair's own back legs do.
 """
@@ -103,10 +103,13 @@ def _join_occluded(
 ) -> np.ndarray:
     """``mapping`` with occlusion fragments mapped to the larger object in front of them."""
     count = len(mapping) - 1
+    ids = labels.ravel()
+    patches = np.bincount(ids, minlength=count + 1)
+    depth = np.bincount(ids, weights=grid.points[..., 2].ravel(), minlength=count + 1) / np.maximum(patches, 1)
     candidates = []
     for a, b in _neighbour_pairs(labels, 2):
         if mapping[a] and mapping[b]:
-            fragment, host = (a, b) if pixels[a] < pixels[b] else (b, a)
+            fragment, host = (a, b) if depth[a] > depth[b] else (b, a)  # the one behind may be occluded
             if pixels[fragment] <= params.join_max_size_ratio * pixels[host] and pixels[host] >= params.min_object_px:
                 candidates.append((fragment, host))
     if not candidates:
@@ -116,25 +119,17 @@ def _join_occluded(
     axis_u /= np.linalg.norm(axis_u)
     axis_v = np.cross(normal, axis_u)
     order, starts = _groups(labels, count)
-    flat = grid.points.reshape(-1, 3)
+    plane_uv = grid.points.reshape(-1, 3) @ np.stack([axis_u, axis_v], axis=1).astype(np.float32)
 
-    def members(k: int) -> np.ndarray:
-        return flat[order[starts[k] : starts[k + 1]]].astype(np.float64)
+    def footprint(k: int) -> np.ndarray:
+        return plane_uv[order[starts[k] : starts[k + 1]]]
 
     margin_cells = int(np.ceil(params.join_margin_m / _FOOTPRINT_CELL_M))
     # Smallest fragments first, each to its largest qualifying host.
     for fragment, host in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
         if mapping[fragment] != fragment:
             continue  # already joined
-        frag_pts, host_pts = members(fragment), members(host)
-        if np.median(frag_pts[:, 2]) <= np.median(host_pts[:, 2]):
-            continue  # not behind: not occluded by it
-        inside = _inside_footprint(
-            np.stack([host_pts @ axis_u, host_pts @ axis_v], axis=1),
-            np.stack([frag_pts @ axis_u, frag_pts @ axis_v], axis=1),
-            margin_cells,
-        )
-        if inside >= params.join_inside_fraction:
+        if _inside_footprint(footprint(host), footprint(fragment), margin_cells) >= params.join_inside_fraction:
             mapping[mapping == fragment] = mapping[host]
     return mapping
 

@@ -32,7 +32,7 @@ class SegmenterParams:
     #: Support planes: at most this many, each found by RANSAC over patches with normals.
     max_planes: int = 3
     #: RANSAC hypotheses per plane (one patch each: its centroid and normal) and its random seed.
-    ransac_hypotheses: int = 64
+    ransac_hypotheses: int = 48
     ransac_seed: int = 0
     #: A patch lies on a plane within a + b z^2 metres of it and with its normal within this angle.
     plane_distance_a_m: float = 0.01
@@ -54,7 +54,7 @@ class SegmenterParams:
     #: Join a fragment split off by occlusion into the object in front of it when its footprint on the
     #: support plane lies within the object's footprint grown by this margin (metres) ...
     join_margin_m: float = 0.05
-    #: ... by at least this share of its patches, and it has at most this share of the object's size.
+    #: ... by at least this share of its patches, and it has at most this many times the object's size.
     join_inside_fraction: float = 0.8
     join_max_size_ratio: float = 1.0
 

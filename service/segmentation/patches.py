@@ -136,18 +136,16 @@ def patch_normals(
     sum_v = cv2.boxFilter(diff_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
     count_h = cv2.boxFilter(n_h, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
     count_v = cv2.boxFilter(n_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    ax, ay, az = sum_v[..., 0], sum_v[..., 1], sum_v[..., 2]
-    bx, by, bz = sum_h[..., 0], sum_h[..., 1], sum_h[..., 2]
-    normals = np.empty_like(sum_h)
-    nx, ny, nz = normals[..., 0], normals[..., 1], normals[..., 2]
-    np.subtract(ay * bz, az * by, out=nx)
-    np.subtract(az * bx, ax * bz, out=ny)
-    np.subtract(ax * by, ay * bx, out=nz)
+    # The cross product on contiguous channel planes (OpenCV's split), cheaper than on interleaved views.
+    ax, ay, az = cv2.split(sum_v)
+    bx, by, bz = cv2.split(sum_h)
+    px, py, pz = cv2.split(points)
+    nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     length = np.sqrt(nx * nx + ny * ny + nz * nz)
-    facing = nx * points[..., 0] + ny * points[..., 1] + nz * points[..., 2]
-    has = (count_h > 0.5) & (count_v > 0.5) & (length > 0) & (points[..., 2] > 0)
+    facing = nx * px + ny * py + nz * pz
+    has = (count_h > 0.5) & (count_v > 0.5) & (length > 0) & (pz > 0)
     with np.errstate(divide="ignore", invalid="ignore"):
         scale = np.where(facing > 0, np.float32(-1), np.float32(1)) / length
     scale[~has] = 0
-    normals *= scale[..., None]
+    normals = cv2.merge([nx * scale, ny * scale, nz * scale])
     return normals, has

@@ -20,7 +20,7 @@ from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid
 
 #: Patches sampled per plane to seed and score the RANSAC hypotheses.
-_SAMPLE = 768
+_SAMPLE = 512
 
 
 @dataclass(frozen=True)
