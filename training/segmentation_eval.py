@@ -1,0 +1,193 @@
+"""Evaluation of the mask-free mode (``part-train evaluate --segmentation auto``): the service's own
+segmentation of each frame, then its answers, scored against per-pixel truth.
+
+Frames come from a frame folder in the plain layout with per-pixel truth: room frames as
+``part-train generate --scenes-kind room --frames`` writes them (``NAME.instances.png`` object ids,
+``NAME.parts.png`` full part + 1, ``NAME.truth.json`` objects with class and rotation), or single-object
+frames generated with ``--clean-segments --frames`` (one segment per visible part: ``NAME.segments.png``
+is the per-pixel part truth, the whole object one instance). Each frame is sent with rgb and depth only.
+
+Figures (objects match at IoU >= 0.5 over pixels, each truth object to at most one prediction):
+- objects found: recall over truth objects with at least ``min_pixels`` visible pixels (the segmenter
+  keeps no smaller object), also over those at least half visible; precision over predicted objects;
+- class of found objects (``unknown`` included when the model knows it), and of the 8 classes alone;
+- per-pixel full part over the truth pixels of objects of the 8 classes (a pixel is right when the part
+  label of the predicted segment covering it is its truth part; uncovered pixels are wrong);
+- rotation AUC (1 - mean error / 180) over found objects of the 8 classes.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from service.frame_folders import FrameFiles, list_frames, load_options
+from service.fusion import angular_error
+from service.labels import FULL_PARTS, UNKNOWN
+from service.model import PartModel
+from service.options import parse_options
+from service.pipeline import EncodedFrame, Perceiver
+
+#: IoU over pixels at which a predicted object is the truth object.
+MATCH_IOU = 0.5
+
+
+@dataclass
+class _Truth:
+    instances: np.ndarray  # (H, W) int, 0 = none
+    parts: np.ndarray  # (H, W) int, full-part index + 1, 0 = none (unknown objects: 29)
+    objects: dict[int, dict[str, Any]]  # instance id -> {"class", "rotation", "visible_fraction"}
+
+
+@dataclass
+class MaskFreeScores:
+    """Counts over frames; :meth:`summary` turns them into the figures."""
+
+    truth: int = 0
+    truth_half_visible: int = 0
+    found: int = 0
+    found_half_visible: int = 0
+    predicted: int = 0
+    matched: int = 0
+    class_right: int = 0
+    class_right_known: int = 0
+    found_known: int = 0
+    unknown_truth_found: int = 0
+    unknown_answered: int = 0
+    part_pixels: int = 0
+    part_pixels_right: int = 0
+    rotation_errors: list[float] = field(default_factory=list)
+    segment_ms: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, float]:
+        def share(a: int, b: int) -> float:
+            return a / b if b else float("nan")
+
+        errors = np.array(self.rotation_errors)
+        return {
+            "recall": share(self.found, self.truth),
+            "recall_half_visible": share(self.found_half_visible, self.truth_half_visible),
+            "precision": share(self.matched, self.predicted),
+            "class_of_found": share(self.class_right, self.found),
+            "class_of_found_8_classes": share(self.class_right_known, self.found_known),
+            "unknown_answered_unknown": share(self.unknown_answered, self.unknown_truth_found),
+            "part_pixels": share(self.part_pixels_right, self.part_pixels),
+            "rotation_auc": float(1 - errors.mean() / 180) if errors.size else float("nan"),
+            "rotation_under_10": float((errors < 10).mean()) if errors.size else float("nan"),
+            "objects": self.truth,
+            "segment_ms_median": float(np.median(self.segment_ms)) if self.segment_ms else float("nan"),
+        }
+
+
+def _read_truth(files: FrameFiles) -> _Truth | None:
+    """Per-pixel truth of a room frame, or of a clean-segment single-object frame; None without it."""
+    truth = json.loads(files.truth.read_text()) if files.truth.is_file() else None
+    if truth is None:
+        return None
+    instances_png = files.folder / f"{files.name}.instances.png"
+    if instances_png.is_file():
+        instances = cv2.imread(str(instances_png), cv2.IMREAD_UNCHANGED).astype(np.int64)
+        parts = cv2.imread(str(files.folder / f"{files.name}.parts.png"), cv2.IMREAD_UNCHANGED).astype(np.int64)
+        objects = {int(o["id"]): o for o in truth["objects"]}
+        return _Truth(instances, parts, objects)
+    if not files.segments.is_file() or "parts" not in truth:  # single object: clean segments are the parts
+        return None
+    segments = cv2.imread(str(files.segments), cv2.IMREAD_UNCHANGED).astype(np.int64)
+    lut = np.zeros(int(segments.max()) + 1, np.int64)
+    for sid, label in truth["parts"].items():
+        lut[int(sid)] = FULL_PARTS.index(label) + 1
+    obj = {"class": truth["class"], "rotation": truth.get("rotation"), "visible_fraction": 1.0}
+    return _Truth((segments > 0).astype(np.int64), lut[segments], {1: obj})
+
+
+def _iou(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(P + 1, T + 1) IoU of predicted region ids against truth ids (index 0 = none)."""
+    p, t = int(predicted.max()) + 1, int(truth.max()) + 1
+    both = np.bincount(predicted.ravel() * t + truth.ravel(), minlength=p * t).reshape(p, t)
+    area_p, area_t = both.sum(1, keepdims=True), both.sum(0, keepdims=True)
+    return both / np.maximum(area_p + area_t - both, 1)
+
+
+def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores, min_pixels: int = 300) -> None:
+    """Perceive one frame mask-free and add its counts to ``scores``."""
+    truth = _read_truth(files)
+    if truth is None:
+        return
+    options = {k: v for k, v in load_options(files).items() if k != "objects"}
+    encoded = EncodedFrame(files.rgb.read_bytes(), files.depth.read_bytes(), None, parse_options(options))
+    answer = perceiver.perceive(encoded)
+    scores.segment_ms.append(answer.timings_ms.get("segment", float("nan")))
+    segments = answer.segmentation.to_array().astype(np.int64)
+    region = np.zeros(int(segments.max()) + 1, np.int64)
+    part_label = np.zeros(int(segments.max()) + 1, np.int64)  # full-part index + 1 of each segment, 0 = none
+    names = perceiver.meta.full_parts
+    for k, obj in enumerate(answer.objects, start=1):
+        for part in obj.parts:
+            region[part.segment_id] = k
+            if part.label is not None:
+                part_label[part.segment_id] = names.index(part.label) + 1  # the model's list extends FULL_PARTS
+    predicted = region[segments]
+    iou = _iou(predicted, truth.instances)
+    sizes = np.bincount(truth.instances.ravel(), minlength=iou.shape[1])
+    taken: set[int] = set()
+    scores.predicted += len(answer.objects)
+    for tid, info in truth.objects.items():
+        if tid >= iou.shape[1] or sizes[tid] < min_pixels:
+            continue
+        half = (info.get("visible_fraction") or 0) >= 0.5
+        scores.truth += 1
+        scores.truth_half_visible += half
+        candidates = [(iou[k, tid], k) for k in range(1, iou.shape[0]) if k not in taken]
+        best_iou, best = max(candidates, default=(0.0, 0))
+        if best_iou < MATCH_IOU:
+            continue
+        taken.add(best)
+        scores.found += 1
+        scores.found_half_visible += half
+        obj = answer.objects[best - 1]
+        said = obj.object_class.label if obj.object_class else None
+        scores.class_right += said == info["class"]
+        if info["class"] == UNKNOWN:
+            scores.unknown_truth_found += 1
+            scores.unknown_answered += said == UNKNOWN
+        else:
+            scores.found_known += 1
+            scores.class_right_known += said == info["class"]
+            if obj.rotation is not None and info.get("rotation") is not None:
+                scores.rotation_errors.append(float(angular_error(obj.rotation.degrees, info["rotation"])))
+    scores.matched += len(taken)
+    known = (truth.parts > 0) & (truth.parts <= len(FULL_PARTS))
+    scores.part_pixels += int(known.sum())
+    scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
+
+
+def evaluate_mask_free(model_path: str | Path, frames: str | Path, limit: int | None = None) -> dict[str, float]:
+    """:class:`MaskFreeScores` summary of ``model_path`` over the frames of ``frames`` (at most ``limit``)."""
+    perceiver = Perceiver(PartModel(model_path))
+    scores = MaskFreeScores()
+    for files in list_frames(frames)[:limit]:
+        score_frame(perceiver, files, scores)
+    return scores.summary()
+
+
+def format_summary(name: str, summary: dict[str, float]) -> str:
+    """One markdown table row block of a summary."""
+    rows = [
+        ("objects found (IoU >= 0.5), recall", summary["recall"]),
+        ("... of objects at least half visible", summary["recall_half_visible"]),
+        ("predicted objects matching a truth object (precision)", summary["precision"]),
+        ("class of found objects", summary["class_of_found"]),
+        ("class of found objects of the 8 classes", summary["class_of_found_8_classes"]),
+        ("found unknown objects answered unknown", summary["unknown_answered_unknown"]),
+        ("per-pixel full part (objects of the 8 classes)", summary["part_pixels"]),
+        ("rotation AUC (found objects of the 8 classes)", summary["rotation_auc"]),
+    ]
+    lines = [f"### {name} ({summary['objects']} truth objects; segmentation {summary['segment_ms_median']:.1f} ms)"]
+    lines += ["", "| measure | value |", "|---|---:|"]
+    lines += [f"| {label} | {100 * value:.1f} % |" for label, value in rows]
+    return "\n".join(lines)
