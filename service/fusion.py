@@ -5,7 +5,9 @@ The rule (documented in the README): each classified part i gets a weight
 confidence. Slivers (few pixels) and unsure parts therefore barely move the answer, while one
 large part cannot outvote all the others the way a pure pixel count would let it.
 
-- Object class: ``score(c) = sum_i w_i * sum_{f in parts of c} p_i(f)``, normalised to sum to 1.
+- Object class: ``score(c) = sum_i w_i * sum_{f in parts of c} p_i(f)``, normalised to sum to 1. The parts of a
+  class come from the model's own lists (``service.labels.part_classes``): a model of the open taxonomy has
+  the full part ``unknown``, whose share is the class ``unknown``'s.
 - Rotation (binned): bin probabilities summed with the same weights; the winning bin's angle is the
   circular mean of the centres of it and its two neighbours, weighted by their fused probability.
 - Rotation (regression): weighted circular mean of the parts' angles.
@@ -13,23 +15,41 @@ large part cannot outvote all the others the way a pure pixel count would let it
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
-from service.labels import CLASSES, FULL_TO_CLASS
+from service import labels
 
 
 def part_weights(pixels: np.ndarray, full_probs: np.ndarray) -> np.ndarray:
-    """Vote weights (P,) from pixel counts (P,) and full-part probabilities (P, 28)."""
+    """Vote weights (P,) from pixel counts (P,) and full-part probabilities (P, F)."""
     return np.sqrt(np.asarray(pixels, dtype=np.float64)) * full_probs.max(axis=1)
 
 
-def vote_object_class(full_probs: np.ndarray, weights: np.ndarray) -> np.ndarray:
-    """Object-class shares (8,) from full-part probabilities (P, 28) and weights (P,)."""
-    per_class = np.zeros((full_probs.shape[0], len(CLASSES)))
-    np.add.at(per_class.T, np.asarray(FULL_TO_CLASS), full_probs.T)
+def vote_object_class(
+    full_probs: np.ndarray, weights: np.ndarray, part_classes: Sequence[int] | None = None
+) -> np.ndarray:
+    """Object-class shares (K,) from full-part probabilities (P, F) and weights (P,).
+
+    ``part_classes``: (F,) the class index of each full part, from the model's lists
+    (``service.labels.part_classes(meta.classes, meta.full_parts)``); None takes the taxonomy whose full-part
+    count is F (28: the 8 classes, 29: the open taxonomy's 9, ``unknown`` last).
+    """
+    if part_classes is None:
+        known = {len(t.full_parts): t for t in (labels.CLOSED, labels.OPEN)}
+        if full_probs.shape[1] not in known:
+            raise ValueError(f"full-part probabilities have {full_probs.shape[1]} columns: pass part_classes")
+        part_classes = known[full_probs.shape[1]].full_to_class
+    part_classes = np.asarray(part_classes, dtype=np.int64)
+    if part_classes.shape != (full_probs.shape[1],):
+        raise ValueError(f"part_classes needs one class per full part ({full_probs.shape[1]})")
+    n_classes = int(part_classes.max()) + 1
+    per_class = np.zeros((full_probs.shape[0], n_classes))
+    np.add.at(per_class.T, part_classes, full_probs.T)
     scores = weights @ per_class
     total = scores.sum()
-    return scores / total if total > 0 else np.full(len(CLASSES), 1 / len(CLASSES))
+    return scores / total if total > 0 else np.full(n_classes, 1 / n_classes)
 
 
 def circular_mean_degrees(angles: np.ndarray, weights: np.ndarray) -> float:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
+import json
 import typing
 from collections.abc import Callable
 from pathlib import Path
@@ -227,8 +228,11 @@ def train(
         cfg.net_config()
     except ValueError as exc:
         _fail(str(exc))
-    for split in ("train", "val"):
-        _require_split(Path(cfg.data), split)
+    for data_dir in cfg.data_dirs:
+        for split in ("train", "val"):
+            _require_split(Path(data_dir), split)
+    if cfg.init_from and not Path(cfg.init_from).is_file():
+        _fail(f"--init-from: model not found: {cfg.init_from}")
     if resume and not (Path(cfg.out) / trainer.CHECKPOINT).is_file():
         _fail(f"--resume: no checkpoint {Path(cfg.out) / trainer.CHECKPOINT} to continue")
     if lr_sweep:
@@ -264,6 +268,12 @@ def evaluate(
     symmetry: bool = typer.Option(
         True, "--symmetry/--no-symmetry", help="Also score rotation symmetry-aware (orders cached in DATA)."
     ),
+    segmentation: str = typer.Option(
+        "given",
+        "--segmentation",
+        help="given: the frames' own masks | auto: --frames sent without masks, the service segments them "
+        "(needs per-pixel truth: room frames, or --clean-segments frames); writes OUT/mask_free.md.",
+    ),
 ) -> None:
     """Evaluate an ONNX model on a dataset split and/or frames: results.json, report.md, figures."""
     from training import evaluate as evaluation
@@ -284,8 +294,25 @@ def evaluate(
             line += f", rotation AUC {r['rotation']['parts']['auc']:.3f}"
             if "symmetry_aware" in r["rotation"]:
                 line += f" (symmetry-aware {r['rotation']['symmetry_aware']['parts']['auc']:.3f})"
+        if "room" in r:
+            room = r["room"]
+            line += ", room: " + ", ".join(
+                f"{k} {room[k]:.3f}"
+                for k in ("vote_known", "unknown_answered_unknown", "full_part_known")
+                if room.get(k) is not None
+            )
         typer.echo(f"{line}, {r['samples_per_s']:.0f} parts/s -> {out / 'report.md'}")
-    if frames is not None:
+    if segmentation not in ("given", "auto"):
+        raise typer.BadParameter("must be given or auto", param_hint="--segmentation")
+    if frames is not None and segmentation == "auto":
+        from training.segmentation_eval import evaluate_mask_free, format_summary
+
+        summary = evaluate_mask_free(model, frames)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "mask_free.json").write_text(json.dumps(summary, indent=2) + "\n")
+        (out / "mask_free.md").write_text(format_summary(str(frames), summary) + "\n")
+        typer.echo(format_summary(str(frames), summary))
+    elif frames is not None:
         f = evaluation.evaluate_frames(model, frames, out)
         acc = f["full_part"]["accuracy"]
         typer.echo(f"frames ({f['frames']}): full part {acc if acc is None else round(acc, 3)} -> {out / 'frames.md'}")

@@ -12,10 +12,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from service.crops import CROP_SIZE, expand_channels
-from service.labels import CLASSES, FULL_PARTS, REDUCED_PARTS
+from service.labels import taxonomy
 from service.model import HEADS, ROTATION_MODES
 
-_CLASS_COUNTS = {"object_class": len(CLASSES), "full_part": len(FULL_PARTS), "reduced_part": len(REDUCED_PARTS)}
+#: ``TrainConfig.taxonomy`` values: open when the data has unknown rows (auto), or always one of the two.
+TAXONOMY_CHOICES = ("auto", "closed", "open")
 
 
 @dataclass
@@ -26,6 +27,8 @@ class NetConfig:
     ``conv_channels``/``conv_kernel``/``conv_stride``/``pool``: the two conv modules; each is
     Conv(kernel, stride, 'same'-style padding) -> ReLU -> MaxPool(pool).
     ``hidden``: width of the shared fully connected layer; ``branch``: width of each head's own layer.
+    ``knows_unknown``: the classification heads are sized by the open taxonomy (``service.labels.OPEN``: 9
+    classes, 29 full parts, 17 reduced parts, ``unknown`` last) instead of the closed one (8, 28, 16).
     """
 
     in_channels: int
@@ -40,6 +43,7 @@ class NetConfig:
     hidden: int = 256
     branch: int = 128
     input_size: int = CROP_SIZE
+    knows_unknown: bool = False
 
     def __post_init__(self) -> None:
         self.heads = tuple(self.heads)
@@ -67,7 +71,7 @@ class NetConfig:
         """Number of outputs of ``head``."""
         if head == "rotation":
             return self.rotation_bins if self.rotation_mode == "binned" else 1
-        return _CLASS_COUNTS[head]
+        return taxonomy(self.knows_unknown).sizes()[head]
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -87,6 +91,12 @@ class TrainConfig:
     """
 
     data: str = field(metadata={"help": "Dataset directory (shards/, manifest.json)."})
+    room_data: tuple[str, ...] = _setting(
+        (), "More dataset directories (e.g. room scenes), comma-separated, trained on together with --data."
+    )
+    min_visible_fraction: float = _setting(0.0, "Leave out objects showing less than this share of themselves.")
+    taxonomy: str = _setting("auto", "auto (open when the data has unknown objects) | closed | open.")
+    init_from: str | None = _setting(None, "Warm start: an exported ONNX model of the same architecture.")
     out: str = _setting("runs/part-net", "Run directory: ckpt.pt, log.jsonl, curves.png, sweep.json.")
     inputs: tuple[str, ...] = _setting(("mask", "intensity", "depth", "normals"), "Input groups.")
     heads: tuple[str, ...] = _setting(
@@ -127,9 +137,21 @@ class TrainConfig:
             raise ValueError("lr, batch_size, epochs and patience must be positive")
         if self.jitter_shift < 0 or self.jitter_zoom < 0 or self.rotation_sigma < 0:
             raise ValueError("jitter_shift, jitter_zoom and rotation_sigma must be >= 0")
+        self.room_data = tuple(self.room_data)
+        if self.taxonomy not in TAXONOMY_CHOICES:
+            raise ValueError(f"taxonomy must be one of {list(TAXONOMY_CHOICES)}, got {self.taxonomy!r}")
+        if not 0 <= self.min_visible_fraction < 1:
+            raise ValueError("min_visible_fraction must be in [0, 1)")
 
-    def net_config(self) -> NetConfig:
+    @property
+    def data_dirs(self) -> tuple[str, ...]:
+        """Every dataset folder of the run: ``data`` then ``room_data``."""
+        return (self.data, *self.room_data)
+
+    def net_config(self, knows_unknown: bool | None = None) -> NetConfig:
+        """The net of this run; ``knows_unknown`` (what the data needs, for ``taxonomy`` auto) sizes its heads."""
         return NetConfig(
+            knows_unknown=self.taxonomy == "open" or (self.taxonomy == "auto" and bool(knows_unknown)),
             in_channels=len(expand_channels(self.inputs)),
             heads=self.heads,
             rotation_mode=self.rotation_mode,

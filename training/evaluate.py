@@ -12,6 +12,11 @@ Two evaluations, each written as ``results.json``, ``report.md`` and PNG figures
   ``service.pipeline.MIN_PIXELS`` pixels; smaller ones it answers ``too_small``), and rotation also
   symmetry-aware (``training.symmetry``: the error to the nearest symmetric copy of the truth,
   instances of continuous symmetry left out).
+- Room scenes (a split with ``unknown`` objects; rows = the frames' ``objects`` groups): labels of the open
+  taxonomy (``service.labels.OPEN``, also for a closed model, which never answers ``unknown``), the ``room``
+  section (:func:`room_metrics`): the voted class of the objects of the 8 classes, the share of unknown
+  objects voted ``unknown``, full part on the parts of the 8 classes, the voted class by visible fraction and
+  cut / not cut; rotation is scored on the 8 classes' parts and objects only.
 - :func:`evaluate_frames`: frames in the plain layout with ``NAME.truth.json`` through
   ``service.pipeline.Perceiver`` (normals, crops, model, vote), scored by ``service.accuracy``.
 """
@@ -30,13 +35,14 @@ from matplotlib.figure import Figure
 from service.accuracy import ROTATION_THRESHOLDS, ConfusionMatrix, accuracy_report, rotation_summary
 from service.frame_folders import encoded_frame, list_frames, load_request, load_truth
 from service.fusion import angular_error, fuse_rotation, part_weights, vote_object_class
-from service.labels import CLASSES, FULL_PARTS, FULL_TO_CLASS, FULL_TO_REDUCED, REDUCED_PARTS
+from service.labels import CLASSES, Taxonomy, part_classes, taxonomy
 from service.model import PartModel
 from service.pipeline import MIN_PIXELS, Perceiver
-from training.part_dataset import PartsDataset
+from training.part_dataset import UNKNOWN_CLASS, PartsDataset
 from training.symmetry import CONTINUOUS, dataset_orders, symmetric_error
 
-_LABELS = {"object_class": CLASSES, "full_part": FULL_PARTS, "reduced_part": REDUCED_PARTS}
+#: Edges of the visible-fraction bins of :func:`room_metrics` (share of the object in view).
+VISIBLE_BINS = (0.0, 0.15, 0.3, 0.5, 0.7, 0.9, 1.0)
 _TITLES = {
     "object_class": "Object class (object-class head)",
     "full_part": "Full parts",
@@ -101,59 +107,112 @@ def predict_split(model: PartModel, ds: PartsDataset, batch_size: int = 512) -> 
 
 
 def split_metrics(
-    outputs: dict[str, np.ndarray], ds: PartsDataset, rotation: dict, orders: np.ndarray | None = None
+    outputs: dict[str, np.ndarray],
+    ds: PartsDataset,
+    rotation: dict,
+    orders: np.ndarray | None = None,
+    knows_unknown: bool = False,
 ) -> dict[str, Any]:
     """All split measures (see the module docstring) from the model's outputs for ``ds``'s parts.
 
     ``orders``: (len(ds),) rotational symmetry order of each part's instance (``training.symmetry``), for
-    the symmetry-aware rotation scores; None leaves them out.
+    the symmetry-aware rotation scores; None leaves them out. ``knows_unknown``: the model's taxonomy is the
+    open one (its outputs have the ``unknown`` column last).
     """
-    results: dict[str, Any] = {"parts": len(ds)} | _part_metrics(outputs, ds)
-    objects = _objects(outputs, ds, rotation["mode"])
+    known = taxonomy(knows_unknown or ds.has_unknown)
+    results: dict[str, Any] = {"parts": len(ds)} | _part_metrics(outputs, ds, known)
+    objects = _objects(outputs, ds, rotation["mode"], taxonomy(knows_unknown))
     results["objects"] = len(objects["first"])
     if "voted" in objects:
         truth = ds.targets["object_class"][objects["first"]]
-        results["object_class_vote"] = _classification(truth, objects["voted"], CLASSES)
+        results["object_class_vote"] = _classification(truth, objects["voted"], known.classes)
     if "rotation" in outputs:
         results["rotation"] = _rotation_metrics(outputs["rotation"], ds, rotation["mode"], objects, orders)
+    if ds.has_unknown:
+        results["room"] = room_metrics(outputs, ds, objects)
     return results
 
 
-def _part_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset) -> dict[str, Any]:
+def _part_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, known: Taxonomy) -> dict[str, Any]:
     """Per head: every part, the parts the service classifies, and the full-part head read as reduced/class."""
     t = ds.targets
+    labels = {"object_class": known.classes, "full_part": known.full_parts, "reduced_part": known.reduced_parts}
     results = {}
-    for head, labels in _LABELS.items():
+    for head in labels:
         if head in outputs:
-            results[head] = _classification(t[head], outputs[head].argmax(1), labels)
+            results[head] = _classification(t[head], outputs[head].argmax(1), labels[head])
     served = ds.pixels >= MIN_PIXELS
-    for head, labels in (("full_part", FULL_PARTS), ("reduced_part", REDUCED_PARTS)):
+    for head in ("full_part", "reduced_part"):
         if head in outputs:
-            summary = _classification(t[head][served], outputs[head][served].argmax(1), labels)
+            summary = _classification(t[head][served], outputs[head][served].argmax(1), labels[head])
             results[f"{head}_served"] = summary | {"share_of_parts": float(served.mean())}
     if "full_part" in outputs:
         full_pred = outputs["full_part"].argmax(1)
         derived = {
-            "full_part_as_reduced": (np.asarray(FULL_TO_REDUCED), "reduced_part", REDUCED_PARTS),
-            "full_part_as_class": (np.asarray(FULL_TO_CLASS), "object_class", CLASSES),
+            "full_part_as_reduced": (np.asarray(known.full_to_reduced), "reduced_part"),
+            "full_part_as_class": (np.asarray(known.full_to_class), "object_class"),
         }
-        for key, (mapping, target, labels) in derived.items():
-            results[key] = _classification(t[target], mapping[full_pred], labels)
+        for key, (mapping, target) in derived.items():
+            results[key] = _classification(t[target], mapping[full_pred], labels[target])
     return results
 
 
-def _objects(outputs: dict[str, np.ndarray], ds: PartsDataset, mode: str) -> dict[str, np.ndarray]:
+def room_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, objects: dict[str, np.ndarray]) -> dict:
+    """The room-scene figures: objects of the 8 classes voted right, unknown objects voted ``unknown``, full
+    part on the 8 classes' parts, and the vote's accuracy by visible fraction (:data:`VISIBLE_BINS`) and cut."""
+    first = objects["first"]
+    truth = ds.targets["object_class"][first]
+    results: dict[str, Any] = {"objects_known": int((truth != UNKNOWN_CLASS).sum())}
+    results["objects_unknown"] = int((truth == UNKNOWN_CLASS).sum())
+    if "voted" in objects:
+        right = objects["voted"] == truth
+        known = truth != UNKNOWN_CLASS
+        results["vote_known"] = float(right[known].mean()) if known.any() else None
+        results["unknown_answered_unknown"] = float(right[~known].mean()) if (~known).any() else None
+        visible, cut = ds.visible_fraction[first], ds.cut[first]
+        edges = np.asarray(VISIBLE_BINS)
+        which = np.clip(np.searchsorted(edges, visible, side="right") - 1, 0, len(edges) - 2)
+        results["vote_by_visible_fraction"] = [
+            {"from": float(edges[b]), "to": float(edges[b + 1])} | _vote_shares(right, which == b, known)
+            for b in range(len(edges) - 1)
+        ]
+        results["vote_by_cut"] = {
+            name: _vote_shares(right, sel, known) for name, sel in (("cut", cut), ("not_cut", ~cut))
+        }
+    if "full_part" in outputs:
+        parts_known = ds.targets["object_class"] != UNKNOWN_CLASS
+        predicted = outputs["full_part"].argmax(1)[parts_known]
+        results["full_part_known"] = _share(predicted == ds.targets["full_part"][parts_known])
+        results["parts_known"] = int(parts_known.sum())
+    return results
+
+
+def _share(right: np.ndarray) -> float | None:
+    return float(right.mean()) if right.size else None
+
+
+def _vote_shares(right: np.ndarray, selected: np.ndarray, known: np.ndarray) -> dict:
+    """Objects selected, and the share voted right among those of the 8 classes and among the unknown ones."""
+    return {
+        "objects": int(selected.sum()),
+        "known": _share(right[selected & known]),
+        "unknown": _share(right[selected & ~known]),
+    }
+
+
+def _objects(outputs: dict[str, np.ndarray], ds: PartsDataset, mode: str, known: Taxonomy) -> dict[str, np.ndarray]:
     """Per object (scene): ``first`` (index of its first part), ``voted`` (the part vote for the class, figure 8;
     with a full-part head) and ``fused`` (its fused rotation in degrees; with a rotation head)."""
     scenes, first = np.unique(ds.scene, return_index=True)
     order = np.argsort(ds.scene, kind="stable")
     groups = np.split(order, np.searchsorted(ds.scene[order], scenes)[1:])
     has_full, has_rotation = "full_part" in outputs, "rotation" in outputs
+    part_classes_of_model = part_classes(known.classes, known.full_parts)
     voted, fused = np.empty(len(scenes), np.int64), np.empty(len(scenes))
     for k, rows in enumerate(groups):
         if has_full:
             weights = part_weights(ds.pixels[rows], outputs["full_part"][rows])
-            voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights)))
+            voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights, part_classes_of_model)))
         else:  # without part probabilities, rotation is fused by evidence alone
             weights = np.sqrt(ds.pixels[rows].astype(np.float64))
         if has_rotation:
@@ -164,12 +223,14 @@ def _objects(outputs: dict[str, np.ndarray], ds: PartsDataset, mode: str) -> dic
 def _rotation_metrics(
     values: np.ndarray, ds: PartsDataset, mode: str, objects: dict[str, np.ndarray], orders: np.ndarray | None
 ) -> dict[str, Any]:
-    """Rotation errors of the parts and the fused objects, plain and (with ``orders``) symmetry-aware."""
+    """Rotation errors of the parts and the fused objects, plain and (with ``orders``) symmetry-aware; objects of
+    the 8 classes only (an unknown object's rotation is not learnt)."""
     t, first = ds.targets, objects["first"]
     part_deg = decode_rotation(values, mode)
-    part_err = angular_error(part_deg, t["rotation"])
-    obj_err = angular_error(objects["fused"], t["rotation"][first])
-    results = {"mode": mode} | _rotation_summaries(part_err, obj_err, t["object_class"])
+    known = t["object_class"] != UNKNOWN_CLASS
+    part_err = angular_error(part_deg, t["rotation"])[known]
+    obj_err = angular_error(objects["fused"], t["rotation"][first])[known[first]]
+    results = {"mode": mode} | _rotation_summaries(part_err, obj_err, t["object_class"][known])
     if orders is not None:
         results["symmetry_aware"] = _symmetric_rotation(
             part_deg, objects["fused"], t, first, np.asarray(orders, np.int64)
@@ -225,14 +286,16 @@ def evaluate_split(
     outputs = predict_split(model, ds, batch_size)
     seconds = time.perf_counter() - t0
     orders = None
-    if symmetry and "rotation" in outputs:
-        by_instance = dataset_orders(data_dir, ds.instance)
-        orders = np.array([by_instance[i] for i in ds.instance], dtype=np.int64)
+    if symmetry and "rotation" in outputs:  # unknown objects' instances are left out as of continuous symmetry
+        known = ds.targets["object_class"] != UNKNOWN_CLASS
+        by_instance = dataset_orders(data_dir, ds.instance[known])
+        orders = np.full(len(ds), CONTINUOUS, dtype=np.int64)
+        orders[known] = [by_instance[i] for i in ds.instance[known]]
     results = {
         "model": {"path": str(model_path), "name": meta.name, "version": meta.version, "data_hash": meta.data_hash},
         "data": {"dir": str(data_dir), "split": split},
         "samples_per_s": len(ds) / seconds,
-    } | split_metrics(outputs, ds, meta.rotation, orders)
+    } | split_metrics(outputs, ds, meta.rotation, orders, meta.knows_unknown)
     if out_dir is not None:
         write_split_report(results, Path(out_dir))
     return results
@@ -347,6 +410,39 @@ def _rotation_table(summaries: dict) -> list[str]:
     ]
 
 
+def _room_lines(room: dict) -> list[str]:
+    """Markdown of :func:`room_metrics`."""
+    lines = [
+        "## Room scenes",
+        "",
+        f"{room['objects_known']} objects of the 8 classes, {room['objects_unknown']} unknown (distractors, tables).",
+        "",
+        "| measure | value |",
+        "|---|---:|",
+        f"| voted class, objects of the 8 classes | {_pct(room.get('vote_known'))} |",
+        f"| unknown objects answered `unknown` | {_pct(room.get('unknown_answered_unknown'))} |",
+        f"| full part, parts of the 8 classes ({room.get('parts_known', 0)}) | {_pct(room.get('full_part_known'))} |",
+    ]
+    if "vote_by_visible_fraction" in room:
+        lines += [
+            "",
+            "Voted class by visible fraction (share of the object in view) and by border cut:",
+            "",
+            "| objects | n | 8 classes right | unknown answered `unknown` |",
+            "|---|---:|---:|---:|",
+            *(
+                f"| visible {b['from']:.2f}-{b['to']:.2f} | {b['objects']} | {_pct(b['known'])} "
+                f"| {_pct(b['unknown'])} |"
+                for b in room["vote_by_visible_fraction"]
+            ),
+            *(
+                f"| {name.replace('_', ' ')} | {v['objects']} | {_pct(v['known'])} | {_pct(v['unknown'])} |"
+                for name, v in room["vote_by_cut"].items()
+            ),
+        ]
+    return lines
+
+
 def write_split_report(results: dict, out: Path) -> None:
     """``results.json``, ``report.md``, ``confusion_*.png`` and ``rotation_curve.png`` into ``out``."""
     out.mkdir(parents=True, exist_ok=True)
@@ -362,6 +458,8 @@ def write_split_report(results: dict, out: Path) -> None:
     ]
     keys = [k for k in _TITLES if k in results]
     lines += [f"| {_TITLES[k]} | {_pct(results[k]['accuracy'])} | {results[k]['count']} |" for k in keys]
+    if "room" in results:
+        lines += ["", *_room_lines(results["room"])]
     if "rotation" in results:
         rot = results["rotation"]
         lines += [

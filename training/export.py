@@ -22,6 +22,7 @@ import onnx
 import torch
 
 from service.crops import CROP_SIZE
+from service.labels import taxonomy
 from service.model import INPUT_NAME, ModelMetadata
 from training.net import NetConfig, PartNet, ProbabilityNet
 from training.train import read_checkpoint
@@ -44,16 +45,20 @@ def load_checkpoint(path: str | Path, weights: str = "best_model") -> tuple[Part
 
 
 def checkpoint_metadata(state: dict, name: str, version: str, command: str) -> ModelMetadata:
-    """The model metadata of a checkpoint's state."""
+    """The model metadata of a checkpoint's state: the labels of the net's taxonomy (open or closed)."""
     cfg = NetConfig(**state["net_config"])
     rotation = (
         {"mode": "binned", "bins": cfg.rotation_bins, "bin_width_degrees": cfg.rotation_bin_width}
         if cfg.rotation_mode == "binned"
         else {"mode": "regression"}
     )
+    known = taxonomy(cfg.knows_unknown)
     return ModelMetadata(
         name=name,
         version=version,
+        classes=list(known.classes),
+        full_parts=list(known.full_parts),
+        reduced_parts=list(known.reduced_parts),
         channels=list(state["channels"]),
         mean=[float(v) for v in state["mean"]],
         scale=[float(v) for v in state["scale"]],

@@ -3,6 +3,11 @@
 Every sample is built through :func:`service.crops.part_inputs` from an :class:`ObjectCrop` made of
 the stored arrays, so training sees exactly what serving computes. One sample = one part: its input
 (C, 96, 96) and its targets (full part, reduced part, object class, rotation in degrees and as a bin).
+
+Room shards (``training.rooms``) hold rows of the class ``unknown`` (index 8) whose parts are the full part
+``unknown`` (index 28): they are targets of the open taxonomy (``service.labels.OPEN``), and their rotation
+is not learnt (``rotation_weight`` 0). :func:`load_parts` joins several dataset folders (single-object and
+room scenes) into one split.
 """
 
 from __future__ import annotations
@@ -16,17 +21,69 @@ import torch
 from torch.utils.data import Dataset
 
 from service.crops import CROP_SIZE, ObjectCrop, channel_statistics, part_inputs
-from service.labels import FULL_TO_REDUCED
+from service.labels import CLASSES, FULL_TO_REDUCED_OPEN
 from training.augment import jitter_crops
 from training.data_engine import load_split
 
-_FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED, dtype=np.int64)
+_FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED_OPEN, dtype=np.int64)
+#: Class index of ``unknown`` in the stored arrays (``len(CLASSES)``, docs/conventions.md).
+UNKNOWN_CLASS = len(CLASSES)
+#: Per-row arrays of room shards and their values for single-object rows (one whole object, not cut).
+_ROOM_ROW_DEFAULTS = {"object_visible_fraction": 1.0, "object_cut": False}
+#: The arrays :class:`PartsDataset` and the evaluation read, kept when folders are joined.
+_ROW_KEYS = ("dense", "object_mask", "scene_class", "scene_rotation", "scene_instance", *_ROOM_ROW_DEFAULTS)
+_PART_KEYS = ("part_masks", "part_scene", "part_label", "part_segment_id", "part_pixels")
 
 
 def manifest_data_hash(data_dir: str | Path) -> str:
     """The dataset's ``data_hash`` from ``DIR/manifest.json`` ("" if there is no manifest)."""
     manifest = Path(data_dir) / "manifest.json"
     return str(json.loads(manifest.read_text()).get("data_hash", "")) if manifest.is_file() else ""
+
+
+def data_hashes(data_dirs: Sequence[str | Path]) -> str:
+    """The ``data_hash`` of one folder, or the folders' hashes joined by ``+`` in order (a joined data set)."""
+    return "+".join(manifest_data_hash(d) for d in data_dirs)
+
+
+def select_rows(arrays: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
+    """The rows (objects) ``keep`` (bool, one per row) of a split's arrays with their parts, re-indexed
+    (``part_*`` arrays are per part, every other array per row)."""
+    keep = np.asarray(keep, dtype=bool)
+    new_index = np.cumsum(keep) - 1
+    part_keep = keep[arrays["part_scene"]]
+    out = {k: v[keep] for k, v in arrays.items() if not k.startswith("part_")}
+    out |= {k: v[part_keep] for k, v in arrays.items() if k.startswith("part_")}
+    out["part_scene"] = new_index[arrays["part_scene"][part_keep]]
+    return out
+
+
+def load_parts(data_dirs: Sequence[str | Path], split: str, min_visible_fraction: float = 0.0) -> dict:
+    """``split`` of one or several dataset folders as one array dict (rows and parts concatenated in order).
+
+    Keeps the arrays :class:`PartsDataset` reads plus ``object_visible_fraction`` and ``object_cut`` (single-object
+    rows: 1.0, False) and ``row_source`` (index of the folder). ``min_visible_fraction``: leave out objects that
+    show less than this share of themselves (room rows; e.g. 0.15), with their parts.
+    """
+    joined: dict[str, list[np.ndarray]] = {k: [] for k in (*_ROW_KEYS, *_PART_KEYS, "row_source")}
+    offset = 0
+    for source, data_dir in enumerate(data_dirs):
+        arrays = load_split(Path(data_dir), split)
+        rows = len(arrays["scene_class"])
+        for key, default in _ROOM_ROW_DEFAULTS.items():
+            if key not in arrays:
+                arrays[key] = np.full(rows, default)
+        if "scene_instance" not in arrays:
+            arrays["scene_instance"] = np.full(rows, "")
+        arrays["row_source"] = np.full(rows, source, dtype=np.int16)
+        arrays = {k: arrays[k] for k in joined}
+        if min_visible_fraction > 0:
+            arrays = select_rows(arrays, arrays["object_visible_fraction"] >= min_visible_fraction)
+        arrays["part_scene"] = arrays["part_scene"].astype(np.int64) + offset
+        offset += len(arrays["scene_class"])
+        for key in joined:
+            joined[key].append(arrays[key])
+    return {k: np.concatenate(v) for k, v in joined.items()}
 
 
 class PartsDataset(Dataset):
@@ -70,18 +127,30 @@ class PartsDataset(Dataset):
         full = arrays["part_label"].astype(np.int64)
         rotation = arrays["scene_rotation"].astype(np.float32)[self.scene] % 360.0
         width = 360.0 / rotation_bins
+        object_class = arrays["scene_class"].astype(np.int64)[self.scene]
         self.targets = {
             "full_part": full,
             "reduced_part": _FULL_TO_REDUCED[full],
-            "object_class": arrays["scene_class"].astype(np.int64)[self.scene],
+            "object_class": object_class,
             "rotation": rotation,
             "rotation_bin": (np.floor(rotation / width).astype(np.int64)) % rotation_bins,
+            "rotation_weight": (object_class != UNKNOWN_CLASS).astype(np.float32),
         }
+        #: Whether the split holds parts of unknown objects (it needs the open taxonomy's heads).
+        self.has_unknown = bool((object_class == UNKNOWN_CLASS).any())
+        rows = len(self.dense)
+        #: Per part: its object's visible fraction (1 for single-object rows) and whether the border cuts it.
+        self.visible_fraction = arrays.get("object_visible_fraction", np.ones(rows, np.float32))[self.scene]
+        self.cut = arrays.get("object_cut", np.zeros(rows, bool))[self.scene]
 
     @classmethod
-    def from_dir(cls, data_dir: str | Path, split: str, channels: Sequence[str], **kwargs) -> PartsDataset:
-        """Load ``split`` of the dataset at ``data_dir``."""
-        return cls(load_split(Path(data_dir), split), channels, **kwargs)
+    def from_dir(
+        cls, data_dir: str | Path | Sequence[str | Path], split: str, channels: Sequence[str], **kwargs
+    ) -> PartsDataset:
+        """Load ``split`` of the dataset at ``data_dir`` (a folder, or several joined by :func:`load_parts`)."""
+        dirs = [data_dir] if isinstance(data_dir, str | Path) else list(data_dir)
+        arrays = load_split(Path(dirs[0]), split) if len(dirs) == 1 else load_parts(dirs, split)
+        return cls(arrays, channels, **kwargs)
 
     def __len__(self) -> int:
         return len(self.scene)

@@ -36,9 +36,9 @@ from service.crops import expand_channels
 from training.augment import soft_rotation_targets
 from training.config import TrainConfig
 from training.curves import CURVES, plot_training_curves
-from training.data_engine import load_split
 from training.net import NetConfig, PartNet, angular_error
-from training.part_dataset import PartsDataset, manifest_data_hash
+from training.part_dataset import PartsDataset, data_hashes, load_parts
+from training.warm_start import read_onnx_weights, warm_start
 
 #: The checkpoint file in a run folder.
 CHECKPOINT = "ckpt.pt"
@@ -50,16 +50,20 @@ def head_losses(
     logits: dict[str, torch.Tensor], targets: dict[str, torch.Tensor], cfg: NetConfig, rotation_sigma: float = 0.0
 ) -> dict:
     """Per-head mean losses (scalars) of a batch; ``rotation_sigma`` > 0 (degrees): binned rotation
-    against :func:`training.augment.soft_rotation_targets` instead of the one-hot bin."""
+    against :func:`training.augment.soft_rotation_targets` instead of the one-hot bin. The rotation loss is
+    the mean over the parts with ``rotation_weight`` 1 (objects of the 8 classes; unknown objects' are 0)."""
     losses = {}
     for head, out in logits.items():
-        if head == "rotation" and cfg.rotation_mode == "regression":
-            losses[head] = angular_error(out[:, 0], targets["rotation"]).mean() / 180.0
-        elif head == "rotation" and rotation_sigma > 0:
-            soft = soft_rotation_targets(targets["rotation"], cfg.rotation_bins, rotation_sigma)
-            losses[head] = F.cross_entropy(out, soft)
-        elif head == "rotation":
-            losses[head] = F.cross_entropy(out, targets["rotation_bin"])
+        if head == "rotation":
+            if cfg.rotation_mode == "regression":
+                per_part = angular_error(out[:, 0], targets["rotation"]) / 180.0
+            elif rotation_sigma > 0:
+                soft = soft_rotation_targets(targets["rotation"], cfg.rotation_bins, rotation_sigma)
+                per_part = F.cross_entropy(out, soft, reduction="none")
+            else:
+                per_part = F.cross_entropy(out, targets["rotation_bin"], reduction="none")
+            weight = targets["rotation_weight"]
+            losses[head] = (per_part * weight).sum() / weight.sum().clamp(min=1.0)
         else:
             losses[head] = F.cross_entropy(out, targets[head])
     return losses
@@ -175,11 +179,12 @@ class Data:
 
 
 def load_data(cfg: TrainConfig, rank: int, world: int, statistics: tuple | None = None) -> Data:
-    """The train and val parts of ``cfg.data``, normalised with ``statistics`` ((mean, scale), e.g. a resumed
-    run's) or with statistics of ``cfg.stat_samples`` training samples."""
+    """The train and val parts of ``cfg.data_dirs`` (objects under ``cfg.min_visible_fraction`` left out),
+    normalised with ``statistics`` ((mean, scale), e.g. a resumed run's or a warm start's) or with statistics
+    of ``cfg.stat_samples`` training samples of all the folders."""
     channels = expand_channels(cfg.inputs)
     train_ds = PartsDataset(
-        load_split(Path(cfg.data), "train"),
+        load_parts(cfg.data_dirs, "train", cfg.min_visible_fraction),
         channels,
         rotation_bins=cfg.rotation_bins,
         jitter=(cfg.jitter_shift, cfg.jitter_zoom),
@@ -190,7 +195,8 @@ def load_data(cfg: TrainConfig, rank: int, world: int, statistics: tuple | None 
     else:
         mean, scale = train_ds.statistics(cfg.stat_samples, cfg.seed)
     train_ds.mean, train_ds.scale = mean, scale
-    val_ds = PartsDataset(load_split(Path(cfg.data), "val"), channels, mean, scale, cfg.rotation_bins)
+    val_parts = load_parts(cfg.data_dirs, "val", cfg.min_visible_fraction)
+    val_ds = PartsDataset(val_parts, channels, mean, scale, cfg.rotation_bins)
     train_set = _subset(train_ds, cfg.max_train_parts, cfg.seed)
     val_set = _subset(val_ds, cfg.max_val_parts, cfg.seed)
     if len(train_set) == 0 or len(val_set) == 0:
@@ -198,6 +204,15 @@ def load_data(cfg: TrainConfig, rank: int, world: int, statistics: tuple | None 
     sampler = DistributedSampler(train_set, num_replicas=world, rank=rank, shuffle=True, seed=cfg.seed)
     loader = _batches(train_set, sampler, cfg.batch_size, cfg.workers)
     return Data(channels, mean, scale, train_ds, train_set, val_set, sampler, loader)
+
+
+def run_net_config(cfg: TrainConfig, data: Data) -> NetConfig:
+    """The run's net: heads of the open taxonomy when the data has unknown objects (``taxonomy`` auto)."""
+    has_unknown = data.train_ds.has_unknown
+    net_cfg = cfg.net_config(knows_unknown=has_unknown)
+    if has_unknown and not net_cfg.knows_unknown:
+        raise ValueError(f"{cfg.data_dirs}: the data has unknown objects, which taxonomy 'closed' cannot learn")
+    return net_cfg
 
 
 def _optimiser(cfg: TrainConfig, net: PartNet) -> tuple[torch.optim.Optimizer, ReduceLROnPlateau]:
@@ -296,7 +311,7 @@ def checkpoint_state(
         "channels": list(data.channels),
         "mean": np.asarray(data.mean).tolist(),
         "scale": np.asarray(data.scale).tolist(),
-        "data_hash": manifest_data_hash(cfg.data),
+        "data_hash": data_hashes(cfg.data_dirs),
     }
 
 
@@ -337,8 +352,17 @@ def train(cfg: TrainConfig, resume: bool = False) -> dict:
 
     # --- data, model, optimiser, schedule (or where a stopped run left them) -----------------------
     state = read_checkpoint(ckpt_path) if resume else None
-    data = load_data(cfg, rank, world, None if state is None else (state["mean"], state["scale"]))
-    net = PartNet(cfg.net_config())
+    source = read_onnx_weights(cfg.init_from) if cfg.init_from and state is None else None
+    stats = (
+        (state["mean"], state["scale"]) if state else (source.metadata.mean, source.metadata.scale) if source else None
+    )
+    data = load_data(cfg, rank, world, stats)
+    net = PartNet(run_net_config(cfg, data))
+    if source is not None:
+        if list(source.metadata.channels) != list(data.channels):
+            raise ValueError(f"{cfg.init_from}: input channels {source.metadata.channels}, not {list(data.channels)}")
+        grown = warm_start(net, source, cfg.seed)
+        say(f"warm start from {source.path} ({source.metadata.version}); grown: {', '.join(grown) or 'none'}")
     model = DistributedDataParallel(net) if world > 1 else net
     optimizer, scheduler = _optimiser(cfg, net)
     progress, best_model = Progress(), _copy_weights(net)

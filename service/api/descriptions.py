@@ -44,6 +44,12 @@ class ModelDescription(BaseModel):
     inputs: list[TensorMetadata]
     outputs: list[TensorMetadata]
     labels: Labels
+    knows_unknown: bool = Field(
+        description="Whether the model answers `unknown` for objects (and parts) that are none of the 8 classes: "
+        "then `unknown` ends each label list (9 classes, 29 full parts, 17 reduced parts) and every object's "
+        "`votes` hold an `unknown` share. False for models of the 8 classes only (e.g. 1.2.0).",
+        examples=[True],
+    )
     rotation: dict = Field(
         description="`{mode: binned, bins, bin_width_degrees}` or `{mode: regression}` (degrees).",
         examples=[{"mode": "binned", "bins": 36, "bin_width_degrees": 10.0}],
@@ -71,6 +77,7 @@ def describe_model(model: PartModel) -> ModelDescription:
         inputs=inputs,
         outputs=outputs,
         labels=Labels(classes=meta.classes, full_parts=meta.full_parts, reduced_parts=meta.reduced_parts),
+        knows_unknown=meta.knows_unknown,
         rotation=meta.rotation,
         metadata={
             "mean": meta.mean,
