@@ -143,10 +143,13 @@ def render_overlay(
     for mask, _, _ in labels:  # white borders keep neighbouring segments apart even when their labels agree
         contours, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         cv2.drawContours(image, contours, -1, (255, 255, 255), 1, cv2.LINE_AA)
-    for obj in response.objects:
+    for k, obj in enumerate(response.objects):
         mask = np.isin(segments, obj.segment_ids)
         if obj.rotation is not None and mask.any():
             _rotation_arrow(image, mask, obj.rotation.degrees, scale)
+        u0, v0, u1, v1 = obj.bbox  # the object's box and its number, as in the header lines
+        cv2.rectangle(image, (u0, v0), (u1 - 1, v1 - 1), (255, 255, 255), 1, cv2.LINE_AA)
+        _put_text(image, str(k + 1), u0 + int(8 * scale), v0 + int(14 * scale), scale)
     for mask, text, right in labels:
         u, v = _anchor(mask)
         _put_text(image, text, u, v, scale)
@@ -158,7 +161,7 @@ def render_overlay(
         rot = f", rotation {obj.rotation.degrees:.0f} deg" if obj.rotation else ""
         text, v = f"object {k + 1}: {cls}{rot}", int((k + 1) * 26 * scale / 0.5)
         _put_text(image, text, 6, v, scale * 1.1, False)
-        if truth is not None and obj.object_class is not None:
+        if truth is not None and obj.object_class is not None and "class" in truth:
             (w, h), _ = cv2.getTextSize(text, _FONT, scale * 1.1, 1)
             _mark(image, 6 + w + int(14 * scale), v - h // 2, obj.object_class.label == truth["class"], scale)
     return np.hstack([image, _legend(image.shape[0], sorted(legend.items()), scale)])
