@@ -63,8 +63,9 @@ def part_truth(part_index: np.ndarray) -> np.ndarray:
     return part
 
 
-def truth_counts(segments: np.ndarray, ids: Sequence[int], truth: np.ndarray) -> np.ndarray:
-    """(len(ids), V) pixel counts of each ``truth`` value (non-negative ints, (H, W)) in each segment of ``ids``."""
+def truth_counts(segments: np.ndarray, ids: Sequence[int], truth: np.ndarray) -> dict[int, np.ndarray]:
+    """Per segment id in ``ids``: its pixel counts (V,) of each ``truth`` value (non-negative ints, (H, W)).
+    One pass over the frame for all ids."""
     lookup = np.zeros(int(segments.max(initial=0)) + 1, dtype=np.int64)  # segment id -> slot + 1, 0 = other
     for slot, sid in enumerate(ids, start=1):
         if 0 < sid < len(lookup):
@@ -73,7 +74,7 @@ def truth_counts(segments: np.ndarray, ids: Sequence[int], truth: np.ndarray) ->
     inside = slots > 0
     n_values = int(truth.max(initial=0)) + 1
     table = np.bincount(slots[inside] * n_values + truth[inside], minlength=(len(ids) + 1) * n_values)
-    return table.reshape(len(ids) + 1, n_values)[1:]
+    return dict(zip(ids, table.reshape(len(ids) + 1, n_values)[1:], strict=True))
 
 
 def segmenter_objects(
@@ -92,18 +93,18 @@ def segmenter_objects(
     seg = segment_frame(z, intrinsics, params, intensity=intensity)
     parts = part_truth(part_index)
     instance = instance.astype(np.int64)
+    every = sorted(int(i) for group in seg.objects for i in group)
+    owners, by_part = truth_counts(seg.segments, every, instance), truth_counts(seg.segments, every, parts)
     out = []
     for group in seg.objects:
-        ids = sorted(int(i) for i in group)
-        owners = truth_counts(seg.segments, ids, instance)
-        ids = [i for i, row in zip(ids, owners, strict=True) if row.sum()]  # every segment keeps pixels; be safe
+        ids = sorted(int(i) for i in group if owners[int(i)].sum())  # every segment keeps pixels; be safe
         if not ids:
             continue
-        owned = owners.sum(axis=0)
+        owned = np.sum([owners[i] for i in ids], axis=0)
         object_id = int(owned.argmax())
         if object_id == 0 and not keep_unmatched:
             continue
-        table = truth_counts(seg.segments, ids, parts)
+        table = np.stack([by_part[i] for i in ids])
         totals = table.sum(axis=1)
         best = table.argmax(axis=1)
         out.append(
@@ -119,13 +120,13 @@ def segmenter_objects(
     return out
 
 
-def measured_purity(segments: np.ndarray, labels: dict[int, int], object_id: int, instance, parts) -> tuple:
-    """(row purity, {segment id: part purity}) of a corrupted-truth object: the share of its segments' pixels
-    on truth object ``object_id`` and, per segment, the share of its pixels with its label."""
-    ids = sorted(labels)
-    table = truth_counts(segments, ids, parts)
-    per_part = {i: _share(t, labels[i]) for i, t in zip(ids, table, strict=True)}
-    return _share(truth_counts(segments, ids, instance).sum(axis=0), object_id), per_part
+def measured_purity(labels: dict[int, int], object_id: int, owners: dict, by_part: dict) -> tuple[float, dict]:
+    """(row purity, {segment id: part purity}) of a corrupted-truth object with segments ``labels`` (id -> full
+    part): the share of its segments' pixels on truth object ``object_id`` and, per segment, the share of its
+    pixels with its label. ``owners`` / ``by_part``: :func:`truth_counts` of the frame's segments against the
+    instance and part truth."""
+    owned = np.sum([owners[i] for i in labels], axis=0)
+    return _share(owned, object_id), {i: _share(by_part[i], label) for i, label in labels.items()}
 
 
 def _share(counts: np.ndarray, value: int) -> float:
@@ -162,11 +163,14 @@ def add_segmenter_rows(arrays: dict[str, np.ndarray], samples: Sequence, params:
         parts = part_truth(frame.part_index)
         instance = frame.instance.astype(np.int64) if room else (frame.part_index > 0).astype(np.int64)
         found = segmenter_objects(frame.intensity, z, frame.intrinsics, instance, frame.part_index, params, room)
+        groups = (
+            [(o.labels, o.object_id) for o in sample.objects if o.crop is not None] if room else [(sample.labels, 1)]
+        )
+        every = sorted(i for labels, _ in groups for i in labels)
+        owners, by_part = truth_counts(sample.segments, every, instance), truth_counts(sample.segments, every, parts)
+        truth_rows += [measured_purity(labels, object_id, owners, by_part) for labels, object_id in groups]
         if room:
             truth = {o.object_id: o for o in sample.objects}
-            for o in sample.objects:
-                if o.crop is not None:
-                    truth_rows.append(measured_purity(sample.segments, o.labels, o.object_id, instance, parts))
             for obj in found:
                 o = truth.get(obj.object_id)
                 if o is None:
@@ -176,7 +180,6 @@ def add_segmenter_rows(arrays: dict[str, np.ndarray], samples: Sequence, params:
                     index = CLASS_INDEX.get(o.class_name, _UNKNOWN_CLASS)
                     rows.append(_Row(scene, index, o.rotation_deg, o.instance_id, int(sample.seed), obj, fields))
         else:
-            truth_rows.append(measured_purity(sample.segments, sample.labels, 1, instance, parts))
             index = CLASS_INDEX[frame.class_name]
             rows += [_Row(scene, index, frame.rotation_deg, frame.instance_id, int(sample.seed), o) for o in found]
     _append(arrays, rows, truth_rows, room)
