@@ -27,14 +27,13 @@ import numpy as np
 
 from service.camera import Intrinsics, depth_to_metres
 from service.crops import ObjectCrop, crop_object
-from service.labels import CLASS_INDEX, CLASSES, FULL_PARTS
+from service.labels import CLASS_INDEX, CLASSES
 from service.segmentation import SegmenterParams, segment_frame
+from training.shapes.distractors import UNKNOWN_PART  # the unknown part (28): distractors, tables, no object
 
 #: ``row_mask_source`` values.
 MASK_FROM_TRUTH = 0
 MASK_FROM_SEGMENTER = 1
-#: Full-part index of the unknown part (distractors, tables, and pixels on no object).
-UNKNOWN_PART = len(FULL_PARTS)
 _UNKNOWN_CLASS = len(CLASSES)
 
 
