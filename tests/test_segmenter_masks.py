@@ -158,6 +158,7 @@ def test_room_rows_match_truth_objects_and_keep_unmatched_as_unknown(room_on):
             if owner == 0:
                 unmatched += 1
                 assert arrays["scene_class"][row] == unknown and arrays["scene_instance"][row] == ""
+                assert arrays["object_visible_fraction"][row] == 1.0 and not arrays["object_cut"][row]
             else:
                 expected = truth[owner]["class"]
                 assert arrays["scene_class"][row] == (unknown if expected == UNKNOWN else CLASS_INDEX[expected])

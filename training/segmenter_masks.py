@@ -145,8 +145,9 @@ class _Row:
     instance_id: str
     seed: int
     obj: SegmenterObject
-    #: Room shards only: visible fraction, cut, kind, pose of the matched truth object (0, False, "", "": none).
-    truth: tuple = (0.0, False, "", "")
+    #: Room shards only: visible fraction, cut, kind, pose of the matched truth object; none: (1, False, "", ""),
+    #: counted as whole, so a trainer's minimum visible fraction (meant for hidden truth objects) keeps the row.
+    truth: tuple = (1.0, False, "", "")
 
 
 def add_segmenter_rows(arrays: dict[str, np.ndarray], samples: Sequence, params: SegmenterParams) -> None:
