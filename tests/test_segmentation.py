@@ -198,3 +198,21 @@ def test_on_real_mosd_frames_the_table_is_support_and_most_objects_are_found():
         s = score_objects(object_ids(seg.segments, seg.objects), objects)
         total = s if total is None else total + s
     assert total.recall >= 0.7 and total.precision >= 0.6, total.summary()
+
+
+def test_a_rendered_box_chair_is_one_object_cut_into_its_parts():
+    from tests.test_render import box_chair
+    from training.kinect import KinectNoise, apply_noise
+    from training.render import prepare, render, sample_scene
+
+    target = prepare(box_chair(), "chair/box")
+    # A view from above the seat (seed 0); from low down, or with the seat edge-on, seat and back can merge.
+    frame = render(target, sample_scene(target, 0))
+    depth = apply_noise(frame.depth, 0, KinectNoise(), frame.cos_incidence)
+    seg = segment_frame(depth.astype(np.float32) / 1000, frame.intrinsics)
+    truth = np.where(depth > 0, frame.part_index, 0)
+    scores = score_objects(object_ids(seg.segments, seg.objects), (truth > 0).astype(np.int32))
+    assert scores.found == 1 and scores.predicted == 1
+    assert len(seg.objects[0]) >= 3  # seat, back and legs are not one part
+    correct, total = part_accuracy(seg.segments, truth)
+    assert correct / total > 0.9

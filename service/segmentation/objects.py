@@ -21,9 +21,6 @@ from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid
 from service.segmentation.planes import Plane
 
-#: Footprint raster cell, metres.
-_FOOTPRINT_CELL_M = 0.01
-
 
 def find_objects(
     grid: PatchGrid, plane_label: np.ndarray, planes: list[Plane], outline: np.ndarray, params: SegmenterParams
@@ -124,29 +121,34 @@ def _join_occluded(
     def footprint(k: int) -> np.ndarray:
         return plane_uv[order[starts[k] : starts[k + 1]]]
 
-    margin_cells = int(np.ceil(params.join_margin_m / _FOOTPRINT_CELL_M))
     # Smallest fragments first, each to its largest qualifying host.
     for fragment, host in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
         if mapping[fragment] != fragment:
             continue  # already joined
-        if _inside_footprint(footprint(host), footprint(fragment), margin_cells) >= params.join_inside_fraction:
+        host_uv, fragment_uv = footprint(host), footprint(fragment)
+        # The share within the host's bounding box grown by the margin bounds the share within its hull.
+        lo, hi = host_uv.min(axis=0) - params.join_margin_m, host_uv.max(axis=0) + params.join_margin_m
+        in_box = np.mean(((fragment_uv >= lo) & (fragment_uv <= hi)).all(axis=1))
+        if in_box < params.join_inside_fraction:
+            continue
+        if _inside_footprint(host_uv, fragment_uv, params.join_margin_m) >= params.join_inside_fraction:
             mapping[mapping == fragment] = mapping[host]
     return mapping
 
 
-def _inside_footprint(host_uv: np.ndarray, fragment_uv: np.ndarray, margin_cells: int) -> float:
-    """Share of ``fragment_uv`` (N, 2) plane coordinates (metres) inside the convex hull of ``host_uv``
-    grown by ``margin_cells`` raster cells."""
-    origin = np.minimum(host_uv.min(axis=0), fragment_uv.min(axis=0)) - (margin_cells + 1) * _FOOTPRINT_CELL_M
-    extent = np.maximum(host_uv.max(axis=0), fragment_uv.max(axis=0)) - origin
-    size = np.ceil(extent / _FOOTPRINT_CELL_M).astype(int) + margin_cells + 2
-    if size.max() > 2000:  # a footprint over 20 m across: nothing sensible to join
+def _inside_footprint(host_uv: np.ndarray, fragment_uv: np.ndarray, margin_m: float) -> float:
+    """Share of ``fragment_uv`` (N, 2) plane coordinates (metres) within ``margin_m`` of the convex hull of
+    ``host_uv``: on the inner side of every hull edge's line moved out by the margin (the hull grown with
+    mitred corners)."""
+    hull = cv2.convexHull(host_uv.astype(np.float32)).reshape(-1, 2).astype(np.float64)
+    if len(hull) < 3:
         return 0.0
-    raster = np.zeros((size[1], size[0]), dtype=np.uint8)
-    hull = cv2.convexHull(((host_uv - origin) / _FOOTPRINT_CELL_M).astype(np.int32))
-    cv2.fillConvexPoly(raster, hull, 1)
-    if margin_cells:
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * margin_cells + 1, 2 * margin_cells + 1))
-        raster = cv2.dilate(raster, kernel)
-    cells = ((fragment_uv - origin) / _FOOTPRINT_CELL_M).astype(int)
-    return float(raster[cells[:, 1], cells[:, 0]].mean())
+    edges = np.roll(hull, -1, axis=0) - hull
+    outward = np.stack([edges[:, 1], -edges[:, 0]], axis=1)  # convexHull is clockwise in (u, v): right normals
+    length = np.linalg.norm(outward, axis=1)
+    keep = length > 1e-12
+    outward = outward[keep] / length[keep, None]
+    if np.mean(((host_uv.mean(axis=0) - hull[keep]) * outward).sum(axis=1) < 0) < 0.5:
+        outward = -outward  # the other orientation: the centre must lie on the inner side
+    distance = ((fragment_uv[:, None, :] - hull[keep][None]) * outward[None]).sum(axis=2)  # (N, E)
+    return float(np.mean(distance.max(axis=1) <= margin_m))

@@ -53,7 +53,7 @@ class SegmenterParams:
     sliver_width_px: int = 12
     #: Join a fragment split off by occlusion into the object in front of it when its footprint on the
     #: support plane lies within the object's footprint grown by this margin (metres) ...
-    join_margin_m: float = 0.05
+    join_margin_m: float = 0.04
     #: ... by at least this share of its patches, and it has at most this many times the object's size.
     join_inside_fraction: float = 0.8
     join_max_size_ratio: float = 1.0
