@@ -83,7 +83,8 @@ def load_parts(data_dirs: Sequence[str | Path], split: str, min_visible_fraction
         offset += len(arrays["scene_class"])
         for key in joined:
             joined[key].append(arrays[key])
-    return {k: np.concatenate(v) for k, v in joined.items()}
+    # One folder: its arrays as they are (np.concatenate would copy every image once more).
+    return {k: v[0] if len(v) == 1 else np.concatenate(v) for k, v in joined.items()}
 
 
 class PartsDataset(Dataset):
