@@ -141,7 +141,7 @@ def build_harness() -> str | None:
 
 
 def run_pcl(frame: Frame, runs: int, min_object: int) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """PCL object ids and LCCP segment ids (H, W) int32 and the median objects / parts ms (one thread)."""
+    """PCL object ids and LCCP segment ids (H, W) int32, and the median wall and CPU ms of objects + parts."""
     z = np.where(frame.depth_m > 0, frame.depth_m, np.float32(np.nan))
     points = back_project(z, frame.intrinsics)
     h, w = z.shape
@@ -155,7 +155,8 @@ def run_pcl(frame: Frame, runs: int, min_object: int) -> tuple[np.ndarray, np.nd
         out = subprocess.run(cmd, capture_output=True, text=True, check=True, env=env).stdout
         labels = np.fromfile(out_path, dtype=np.int32).reshape(2, h, w)
     times = np.array([[float(x) for x in line.split()] for line in out.strip().splitlines()])
-    return labels[0], labels[1], float(np.median(times[:, 0])), float(np.median(times[:, 1]))
+    wall, cpu = times[:, 0] + times[:, 1], times[:, 2] + times[:, 3]
+    return labels[0], labels[1], float(np.median(wall)), float(np.median(cpu))
 
 
 def parts_within_objects(objects: np.ndarray, parts: np.ndarray) -> np.ndarray:
@@ -189,7 +190,7 @@ def main() -> None:
         print(f"PCL comparison skipped: {skip}")
     print(f"{len(frames)} real frames from {REAL_DIR}, {len(renders)} rendered scenes; load average {os.getloadavg()}")
 
-    ours_real, ours_render, pcl_real, pcl_render, ours_cpu = [], [], [], [], []
+    ours_real, ours_render, pcl_real, pcl_render, ours_cpu, pcl_cpu = [], [], [], [], [], []
     stage_times: dict[str, list[float]] = {}
     scores = {"ours objects": ObjectScores(), "ours segments": ObjectScores()}
     if skip is None:
@@ -205,8 +206,9 @@ def main() -> None:
         result = segment_frame(frame.depth_m, frame.intrinsics, params)
         ours_obj = object_ids(result.segments, result.objects)
         if skip is None:
-            pcl_obj, pcl_lccp, t_obj, t_parts = run_pcl(frame, args.pcl_runs, params.min_object_px)
-            (pcl_render if frame.parts is not None else pcl_real).append(t_obj + t_parts)
+            pcl_obj, pcl_lccp, t_wall, t_cpu = run_pcl(frame, args.pcl_runs, params.min_object_px)
+            (pcl_render if frame.parts is not None else pcl_real).append(t_wall)
+            pcl_cpu.append(t_cpu)
             pcl_parts = parts_within_objects(pcl_obj, pcl_lccp)
         if frame.parts is None and frame.objects is not None:
             scores["ours objects"] += score_objects(ours_obj, frame.objects)
@@ -239,7 +241,11 @@ def main() -> None:
         print(percentile_line("PCL real    ", pcl_real) + " (objects + parts)")
         if pcl_render:
             print(percentile_line("PCL renders ", pcl_render))
-        print(f"  speed-up, median real frames: {np.median(pcl_real) / np.median(ours_real):.1f}x")
+        print(percentile_line("PCL CPU time, all frames", pcl_cpu))
+        print(
+            f"  speed-up, medians: real frames wall {np.median(pcl_real) / np.median(ours_real):.1f}x, "
+            f"all frames CPU {np.median(pcl_cpu) / np.median(ours_cpu):.1f}x"
+        )
 
     print(f"\nmOSD ({sum(f.objects is not None and f.parts is None for f in frames)} frames):")
     for key, s in scores.items():

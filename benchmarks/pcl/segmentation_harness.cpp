@@ -9,7 +9,8 @@
 // Usage: segmentation_harness IN OUT RUNS MIN_OBJECT
 // IN:  int32 height, int32 width, then height*width*3 float32 camera-frame points (metres, NaN = no reading).
 // OUT: height*width int32 object ids (0 = none), then height*width int32 LCCP segment ids (0 = none).
-// Prints one line per run: "objects_ms parts_ms" (wall time; the parts time excludes the objects time).
+// Prints one line per run: "objects_ms parts_ms objects_cpu_ms parts_cpu_ms" (wall time, then this process's
+// CPU time; the parts times exclude the objects times).
 #include <pcl/features/integral_image_normal.h>
 #include <pcl/point_cloud.h>
 #include <pcl/point_types.h>
@@ -20,6 +21,7 @@
 #include <pcl/segmentation/supervoxel_clustering.h>
 
 #include <chrono>
+#include <ctime>
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
@@ -157,12 +159,16 @@ int main(int argc, char** argv) {
   std::vector<std::int32_t> objects, parts;
   for (int r = 0; r < runs; ++r) {
     const auto t0 = Clock::now();
+    const std::clock_t c0 = std::clock();
     objects = segment_objects(cloud, min_object);
     const auto t1 = Clock::now();
+    const std::clock_t c1 = std::clock();
     parts = segment_parts(cloud, objects);
     const auto t2 = Clock::now();
-    std::printf("%.4f %.4f\n", std::chrono::duration<double, std::milli>(t1 - t0).count(),
-                std::chrono::duration<double, std::milli>(t2 - t1).count());
+    const std::clock_t c2 = std::clock();
+    const double cpu_ms = 1000.0 / CLOCKS_PER_SEC;
+    std::printf("%.4f %.4f %.4f %.4f\n", std::chrono::duration<double, std::milli>(t1 - t0).count(),
+                std::chrono::duration<double, std::milli>(t2 - t1).count(), (c1 - c0) * cpu_ms, (c2 - c1) * cpu_ms);
   }
   std::FILE* o = std::fopen(argv[2], "wb");
   if (!o) { std::perror(argv[2]); return 1; }

@@ -6,7 +6,8 @@ regions off the planes split at depth jumps (``objects``), parts by LCCP's conve
 The patch labels are then carried to the pixels: a pixel takes its patch's segment when it has a reading
 within the depth-jump threshold of the patch's depth, or, in a patch left out (one across an outline),
 the segment of the nearest neighbouring patch with one, within that threshold. Every segment keeps pixels:
-a patch's depths have a spread of at most a quarter of the threshold, so most lie within it of their mean.
+a patch's depths spread over at most a quarter of the threshold (most lie within it of their mean), or the
+patch stands at its smallest depth, which one of its pixels has.
 
 Camera frame (OpenCV): x right, y down, z forward; metres. Pixels (u, v) = (column, row).
 """
@@ -108,7 +109,9 @@ def _check_depth(depth_m: np.ndarray, params: SegmenterParams) -> np.ndarray:
     cv2.threshold(z, _MAX_DEPTH_M, 0, cv2.THRESH_TOZERO_INV, dst=z)
     cv2.threshold(z, 0, 0, cv2.THRESH_TOZERO, dst=z)
     if cv2.countNonZero(z) == 0:
-        _frame_error("depth", "has no valid reading (all zero or missing)")
+        _frame_error(
+            "depth", f"has no valid reading (all zero, missing or beyond {_MAX_DEPTH_M:g} m; depth is in metres)"
+        )
     return z
 
 
