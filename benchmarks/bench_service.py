@@ -9,7 +9,9 @@ load generator spent per frame, the share of CPU time the hypervisor gave to oth
 refused with 503 (admission control: ``--max-queue``, ``--request-timeout-ms``) and the goodput
 (200s a second; ``--levels 1 8 32 128 256`` for the overload check of issue 18), and the same
 concurrencies with cross-request batching off (``--max-batch 4``). ``--duration S`` adds a soak at
-concurrency 8 reporting errors and RSS growth.
+concurrency 8 reporting errors and RSS growth. ``--frame PREFIX`` sends that frame's rgb and depth without a
+mask instead (the mask-free mode: the service segments it; e.g. a room frame of ``part-train generate
+--scenes-kind room --frames`` or ``../shared/data/real/pcl-office-chair``).
 
 The load generator shares the machine's cores with the server. ``--client raw`` (default) sends one
 prebuilt request (httpx's multipart encoding, built once) over keep-alive connections and reads each
@@ -26,6 +28,7 @@ import argparse
 import asyncio
 import contextlib
 import functools
+import json
 import os
 import signal
 import socket
@@ -43,8 +46,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from service.camera import Intrinsics  # noqa: E402
+from service.imaging import MAX_PIXELS, decode_depth, decode_intensity  # noqa: E402
 from service.model import PartModel  # noqa: E402
-from service.pipeline import Frame, Perceiver  # noqa: E402
+from service.options import parse_options  # noqa: E402
+from service.pipeline import EncodedFrame, Frame, Perceiver  # noqa: E402
 
 SHIPPED = REPO / "models" / "part-perception.onnx"
 
@@ -85,6 +90,27 @@ def model_time_ms(model_path: Path, arrays: dict[str, np.ndarray], repeats: int 
     for _ in range(repeats):
         t0 = time.perf_counter()
         model.predict(inputs)
+        times.append((time.perf_counter() - t0) * 1000)
+    return float(np.median(times))
+
+
+def mask_free_model_ms(model_path: Path, files: dict[str, bytes], options: dict, repeats: int = 50) -> float:
+    """Median onnxruntime time of one call on the parts the service's segmentation finds in the frame."""
+    perceiver = Perceiver(PartModel(model_path, intra_op_threads=1))
+    encoded = EncodedFrame(files["rgb"], files["depth"], None, parse_options(options))
+    answer = perceiver.perceive(encoded)
+    segmented = Frame(
+        decode_intensity(files["rgb"], MAX_PIXELS),
+        decode_depth(files["depth"], MAX_PIXELS),
+        answer.segmentation.to_array(),
+        parse_options(options).intrinsics(),
+        parse_options(options).depth_scale,
+    )
+    inputs = perceiver.inputs(perceiver.preprocess(segmented, [o.segment_ids for o in answer.objects]))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        perceiver.model.predict(inputs)
         times.append((time.perf_counter() - t0) * 1000)
     return float(np.median(times))
 
@@ -149,7 +175,8 @@ def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
 
 
 def _payload(files: dict[str, bytes]) -> dict:
-    return {k: (f"{k}.png", v, "image/png") for k, v in files.items()}
+    """httpx ``files=`` of the request: the images as PNG file parts, ``options`` (JSON bytes) a plain field."""
+    return {k: (None, v) if k == "options" else (f"{k}.png", v, "image/png") for k, v in files.items()}
 
 
 def raw_request(url: str, files: dict[str, bytes]) -> bytes:
@@ -271,12 +298,26 @@ async def load(
 
 
 def check_answer(url: str, files: dict[str, bytes]) -> None:
-    """The benchmark's frame gets a real answer: one object, its 4 parts classified."""
+    """The benchmark's frame gets a real answer: the built-in frame one object with its 4 parts classified, a
+    frame sent without a mask (``--frame``) at least one object found by the service's own segmentation."""
     response = httpx.post(f"{url}/v1/perceive", files=_payload(files), timeout=30)
     response.raise_for_status()
-    parts = response.json()["objects"][0]["parts"]
+    objects = response.json()["objects"]
+    if "segments" not in files:
+        if not objects:
+            raise RuntimeError("the service found no object in the frame")
+        return
+    parts = objects[0]["parts"]
     if len(parts) != 4 or any(p["status"] != "classified" for p in parts):
         raise RuntimeError(f"unexpected answer: {response.text[:500]}")
+
+
+def frame_files(prefix: Path) -> tuple[dict[str, bytes], dict]:
+    """``PREFIX.rgb.png`` and ``PREFIX.depth.png`` of a frame folder (sent without a mask) and its options."""
+    files = {k: Path(f"{prefix}.{k}.png").read_bytes() for k in ("rgb", "depth")}
+    options_path = Path(f"{prefix}.json")
+    options = json.loads(options_path.read_text()) if options_path.is_file() else {}
+    return files, {k: v for k, v in options.items() if k != "objects"}
 
 
 def run_levels(
@@ -305,6 +346,12 @@ def main() -> None:
     parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
     parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
     parser.add_argument("--client", choices=["raw", "httpx"], default="raw", help="load generator (see above)")
+    parser.add_argument(
+        "--frame",
+        type=Path,
+        default=None,
+        help="send this frame (PREFIX of PREFIX.rgb.png, PREFIX.depth.png, PREFIX.json) without a mask instead",
+    )
     args = parser.parse_args()
     # A SIGTERM (timeout, kill) unwinds through the finally blocks, so the servers started here stop too.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -317,14 +364,18 @@ def main() -> None:
         print(f"model: tiny fixture model ({model}); the shipped model is not there yet")
     else:
         print(f"model: {model}")
-    arrays = frame_arrays()
-    files = encode(arrays)
-    onnx_ms = model_time_ms(model, arrays)
+    if args.frame is not None:  # a frame sent without a mask: the service segments it (issue 14)
+        files, options = frame_files(args.frame)
+        onnx_ms = mask_free_model_ms(model, files, options)
+        files["options"] = json.dumps(options).encode()
+        label = f"{args.frame.name} sent without a mask; onnxruntime alone on its parts"
+    else:
+        arrays = frame_arrays()
+        files = encode(arrays)
+        onnx_ms = model_time_ms(model, arrays)
+        label = "640x480, 4 parts; onnxruntime alone (4 parts, 1 thread)"
     cpus = os.cpu_count()
-    print(
-        f"frame: 640x480, 4 parts; onnxruntime alone (4 parts, 1 thread): {onnx_ms:.2f} ms; cpus: {cpus}; "
-        f"load generator: {args.client}"
-    )
+    print(f"frame: {label}: {onnx_ms:.2f} ms; cpus: {cpus}; load generator: {args.client}")
 
     configs = [("batching on", args.server_args.split())]
     if not args.no_compare:

@@ -83,3 +83,29 @@ def test_given_segments_answer_the_segmentation_only_on_request(client):
     )
     echoed = PerceptionResponse.model_validate(asked.json()).segmentation.to_array()
     assert np.array_equal(echoed, segments)
+
+
+def test_the_segmenter_parameters_travel_from_the_data_to_the_served_model(tmp_path, tiny_model_path):
+    import dataclasses
+
+    from service.model import ModelMetadata
+    from service.pipeline import Perceiver
+    from service.segmentation import SegmenterParams
+    from training.part_dataset import segmenter_settings
+
+    params = dataclasses.replace(SegmenterParams(), min_part_px=99).to_dict()
+    for name, stored in (("a", params), ("b", params), ("c", None)):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"settings": {"segmenter_masks": stored}}))
+    assert segmenter_settings([tmp_path / "a", tmp_path / "b", tmp_path / "c"]) == params
+    assert segmenter_settings([tmp_path / "c"]) == {}
+    (tmp_path / "d").mkdir()
+    other = dataclasses.replace(SegmenterParams(), min_part_px=5).to_dict()
+    (tmp_path / "d" / "manifest.json").write_text(json.dumps({"settings": {"segmenter_masks": other}}))
+    with pytest.raises(ValueError, match="different segmenter parameters"):
+        segmenter_settings([tmp_path / "a", tmp_path / "d"])
+
+    model = PartModel(tiny_model_path)
+    meta = ModelMetadata.from_properties({**model.metadata.to_properties(), "segmenter": json.dumps(params)})
+    model.metadata = meta
+    assert Perceiver(model).segmenter_params.min_part_px == 99

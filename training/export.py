@@ -65,6 +65,7 @@ def checkpoint_metadata(state: dict, name: str, version: str, command: str) -> M
         heads=list(cfg.heads),
         rotation=rotation,
         data_hash=state.get("data_hash", ""),
+        segmenter=dict(state.get("segmenter", {})),
         created=datetime.now(UTC).isoformat(timespec="seconds"),
         command=command,
     )

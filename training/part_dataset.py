@@ -46,6 +46,21 @@ def data_hashes(data_dirs: Sequence[str | Path]) -> str:
     return "+".join(manifest_data_hash(d) for d in data_dirs)
 
 
+def segmenter_settings(data_dirs: Sequence[str | Path]) -> dict:
+    """The bottom-up segmenter's parameters (``SegmenterParams.to_dict()``) the folders' segmenter rows were
+    made with (``part-train generate --segmenter-masks``), {} when none has such rows; folders made with
+    different parameters are an error (a model must serve with the segmenter it was trained on)."""
+    found = []
+    for d in data_dirs:
+        manifest = Path(d) / "manifest.json"
+        settings = json.loads(manifest.read_text()).get("settings", {}) if manifest.is_file() else {}
+        if settings.get("segmenter_masks"):
+            found.append(settings["segmenter_masks"])
+    if any(f != found[0] for f in found):
+        raise ValueError(f"{list(data_dirs)}: segmenter rows made with different segmenter parameters")
+    return found[0] if found else {}
+
+
 def select_rows(arrays: dict[str, np.ndarray], keep: np.ndarray) -> dict[str, np.ndarray]:
     """The rows (objects) ``keep`` (bool, one per row) of a split's arrays with their parts, re-indexed
     (``part_*`` arrays are per part, every other array per row)."""

@@ -37,7 +37,7 @@ from training.augment import soft_rotation_targets
 from training.config import TrainConfig
 from training.curves import CURVES, plot_training_curves
 from training.net import NetConfig, PartNet, angular_error
-from training.part_dataset import PartsDataset, data_hashes, load_parts
+from training.part_dataset import PartsDataset, data_hashes, load_parts, segmenter_settings
 from training.warm_start import read_onnx_weights, warm_start
 
 #: The checkpoint file in a run folder.
@@ -312,6 +312,7 @@ def checkpoint_state(
         "mean": np.asarray(data.mean).tolist(),
         "scale": np.asarray(data.scale).tolist(),
         "data_hash": data_hashes(cfg.data_dirs),
+        "segmenter": segmenter_settings(cfg.data_dirs),
     }
 
 
