@@ -122,9 +122,16 @@ def _to_pixels(patch_segments: np.ndarray, grid: PatchGrid, z: np.ndarray, s: in
     segment of the nearest of them (smallest depth: the outline's foreground side); then each pixel keeps
     its patch's segment when its depth is within the patch's depth-jump threshold.
     """
-    labels = patch_segments.astype(np.uint16)
-    depth = np.where(labels > 0, grid.points[..., 2], np.float32(np.inf))
-    jump = np.where(labels > 0, grid.jump, np.float32(0))
+    out = np.zeros(z.shape, dtype=np.uint16)
+    rows, cols = np.flatnonzero(patch_segments.any(axis=1)), np.flatnonzero(patch_segments.any(axis=0))
+    if len(rows) == 0:
+        return out
+    # The labelled patches' bounding box grown by one patch (the neighbours that may take a label).
+    r0, r1 = max(rows[0] - 1, 0), min(rows[-1] + 2, patch_segments.shape[0])
+    c0, c1 = max(cols[0] - 1, 0), min(cols[-1] + 2, patch_segments.shape[1])
+    labels = patch_segments[r0:r1, c0:c1].astype(np.uint16)
+    depth = np.where(labels > 0, grid.points[r0:r1, c0:c1, 2], np.float32(np.inf))
+    jump = np.where(labels > 0, grid.jump[r0:r1, c0:c1], np.float32(0))
     missing = labels == 0
     for dr, dc in ((0, 1), (0, -1), (1, 0), (-1, 0)):
         near = _shift(depth, dr, dc, np.float32(np.inf))
@@ -135,10 +142,9 @@ def _to_pixels(patch_segments: np.ndarray, grid: PatchGrid, z: np.ndarray, s: in
     unlabelled = labels == 0
     low = np.where(unlabelled, np.float32(-1), depth - jump)  # no depth lies in [-1, -2]
     high = np.where(unlabelled, np.float32(-2), depth + jump)
-    rows, cols = labels.shape
-    keep = cv2.inRange(z[: rows * s, : cols * s], _up(low, s), _up(high, s))
-    out = np.zeros(z.shape, dtype=np.uint16)
-    cv2.copyTo(_up(labels, s), keep, out[: rows * s, : cols * s])
+    window = (slice(r0 * s, r1 * s), slice(c0 * s, c1 * s))
+    keep = cv2.inRange(z[window], _up(low, s), _up(high, s))
+    out[window] = cv2.copyTo(_up(labels, s), keep)  # a new destination starts as zeros
     return out
 
 

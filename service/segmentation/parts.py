@@ -64,15 +64,24 @@ def split_parts(
     Segment ids run 1..N object by object; at most ``max_segments`` in all: beyond that the parts of the
     smallest objects are merged into one segment each, and the smallest objects dropped if still too many.
     """
+    out = np.zeros(objects.shape, dtype=np.int32)
+    rows, cols = np.flatnonzero(objects.any(axis=1)), np.flatnonzero(objects.any(axis=0))
+    if n_objects == 0 or len(rows) == 0:
+        return out, []
+    # Everything below looks at object patches and the links between them only: work in their bounding box.
+    r0, r1, c0, c1 = rows[0], rows[-1] + 1, cols[0], cols[-1] + 1
+    objects = objects[r0:r1, c0:c1]
+    points, counts = grid.points[r0:r1, c0:c1], grid.pixel_count[r0:r1, c0:c1]
     same_h = (objects[:, :-1] == objects[:, 1:]) & (objects[:, :-1] > 0)
     same_v = (objects[:-1] == objects[1:]) & (objects[:-1] > 0)
     # Normals of an object's patches from its own patches only (not bent by the floor it stands on).
-    link_h, link_v = grid.link_h & same_h, grid.link_v & same_v
-    normals, has_normal = patch_normals(grid.points, link_h, link_v, params.normal_window_patches)
-    concave_h, concave_v = concave_links(grid.points, normals, has_normal, params)
+    link_h = grid.link_h[r0:r1, c0 : c1 - 1] & same_h
+    link_v = grid.link_v[r0 : r1 - 1, c0:c1] & same_v
+    normals, has_normal = patch_normals(points, link_h, link_v, params.normal_window_patches)
+    concave_h, concave_v = concave_links(points, normals, has_normal, params)
     nodes = objects > 0
     n_pieces, pieces, extent = components(nodes, link_h & ~concave_h, link_v & ~concave_v, with_extent=True)
-    sizes = np.bincount(pieces.ravel(), weights=grid.pixel_count.ravel(), minlength=n_pieces + 1)
+    sizes = np.bincount(pieces.ravel(), weights=counts.ravel(), minlength=n_pieces + 1)
     # A thin strip along a cut (a patch row whose normal is halfway round a bend) merges as a small piece.
     thin = sizes < params.min_part_thickness_px * extent * params.patch_px
     owner = np.zeros(n_pieces + 1, dtype=np.int64)
@@ -81,7 +90,7 @@ def split_parts(
     root = _merge_small(sizes, owner, borders, thin, params)
     pieces = root[pieces]
 
-    object_pixels = np.bincount(objects.ravel(), weights=grid.pixel_count.ravel(), minlength=n_objects + 1)
+    object_pixels = np.bincount(objects.ravel(), weights=counts.ravel(), minlength=n_objects + 1)
     parts_of = {k: [] for k in range(1, n_objects + 1)}
     for piece in np.flatnonzero(root == np.arange(len(root)))[1:]:
         parts_of[int(owner[piece])].append(int(piece))
@@ -104,7 +113,8 @@ def split_parts(
         next_id += len(ids)
         budget -= len(ids)
         objects_out.append(ids)
-    return mapping[pieces], objects_out
+    out[r0:r1, c0:c1] = mapping[pieces]
+    return out, objects_out
 
 
 def _merge_small(
