@@ -122,24 +122,26 @@ def patch_normals(
     The horizontal differences of the links touching a patch's window are summed (and the vertical ones);
     the normal is ``sum_v x sum_h``. A patch needs links in both directions within its window.
     """
-    rows, cols = link_v.shape[0] + 1, link_h.shape[1] + 1
-    diff_h = np.zeros((rows, cols, 3), dtype=np.float32)
-    diff_h[:, :-1] = np.where(link_h[..., None], points[:, 1:] - points[:, :-1], 0)
-    diff_v = np.zeros((rows, cols, 3), dtype=np.float32)
-    diff_v[:-1] = np.where(link_v[..., None], points[1:] - points[:-1], 0)
-    n_h = np.zeros((rows, cols), dtype=np.float32)
-    n_h[:, :-1] = link_h
-    n_v = np.zeros((rows, cols), dtype=np.float32)
-    n_v[:-1] = link_v
     size = (window, window)
-    sum_h = cv2.boxFilter(diff_h, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    sum_v = cv2.boxFilter(diff_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    count_h = cv2.boxFilter(n_h, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    count_v = cv2.boxFilter(n_v, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    # The cross product on contiguous channel planes (OpenCV's split), cheaper than on interleaved views.
-    ax, ay, az = cv2.split(sum_v)
-    bx, by, bz = cv2.split(sum_h)
-    px, py, pz = cv2.split(points)
+
+    def box(a: np.ndarray) -> np.ndarray:
+        return cv2.boxFilter(a, -1, size, normalize=False, borderType=cv2.BORDER_CONSTANT)
+
+    # Channel by channel on contiguous planes (OpenCV's split): cheaper than interleaved (R, C, 3) views.
+    channels = cv2.split(points)
+    on_h, on_v = link_h.astype(np.float32), link_v.astype(np.float32)
+    sum_h, sum_v = [], []
+    for p in channels:
+        d = np.zeros_like(p)
+        np.multiply(p[:, 1:] - p[:, :-1], on_h, out=d[:, :-1])
+        sum_h.append(box(d))
+        d = np.zeros_like(p)
+        np.multiply(p[1:] - p[:-1], on_v, out=d[:-1])
+        sum_v.append(box(d))
+    count_h, count_v = np.zeros_like(channels[0]), np.zeros_like(channels[0])
+    count_h[:, :-1], count_v[:-1] = on_h, on_v
+    count_h, count_v = box(count_h), box(count_v)
+    (ax, ay, az), (bx, by, bz), (px, py, pz) = sum_v, sum_h, channels
     nx, ny, nz = ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
     length = np.sqrt(nx * nx + ny * ny + nz * nz)
     facing = nx * px + ny * py + nz * pz
