@@ -21,6 +21,8 @@ from service.segmentation.patches import PatchGrid
 
 #: Patches sampled per plane to seed and score the RANSAC hypotheses.
 _SAMPLE = 512
+#: Supporting patches a least-squares refit uses at most (evenly spaced in raster order).
+_FIT_POINTS = 2048
 
 
 @dataclass(frozen=True)
@@ -154,7 +156,9 @@ def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> 
 
 
 def _fit(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
-    """Least-squares plane through ``points`` (N, 3): unit normal (float32) towards the camera and offset."""
+    """Least-squares plane through ``points`` (N, 3) (an even subsample of at most ``_FIT_POINTS`` of them):
+    unit normal (float32) towards the camera and offset."""
+    points = points[:: max(len(points) // _FIT_POINTS, 1)]
     centre = points.mean(axis=0, dtype=np.float64)
     centred = points.astype(np.float64) - centre
     _, vectors = np.linalg.eigh(centred.T @ centred)
