@@ -318,6 +318,30 @@ def evaluate(
         typer.echo(f"frames ({f['frames']}): full part {acc if acc is None else round(acc, 3)} -> {out / 'frames.md'}")
 
 
+@app.command("evaluate-real")
+def evaluate_real(
+    model: Path = typer.Option(..., "--model", help="ONNX model file."),
+    mosd: Path = typer.Option(Path("../shared/data/real"), "--mosd", help="Folder of mOSD frames (NAME.objects.png)."),
+    chairs: Path = typer.Option(Path("tests/data/real"), "--chairs", help="Folder of hand-labelled chair frames."),
+    out: Path = typer.Option(Path("runs/eval-real"), "--out", help="Report directory (real.md, real.json)."),
+) -> None:
+    """Evaluate an ONNX model on real sensor frames: mOSD objects (unknown? found mask-free?) and real chairs."""
+    from training.real_eval import evaluate_real as run
+    from training.real_eval import format_real
+
+    if not model.is_file():
+        _fail(f"model not found: {model} (write one with `part-train export`)")
+    for folder in (mosd, chairs):
+        if not folder.is_dir():
+            _fail(f"not a folder of frames: {folder}")
+    report = run(model, mosd, chairs)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "real.json").write_text(json.dumps(report, indent=2) + "\n")
+    text = format_real(report, model.name)
+    (out / "real.md").write_text(text + "\n")
+    typer.echo(text)
+
+
 @app.command()
 def export(
     checkpoint: Path = typer.Option(..., "--checkpoint", help="Training checkpoint (OUT/ckpt.pt)."),
