@@ -93,7 +93,9 @@ def test_structured_light_extensions_are_off_by_default():
     plain = apply_noise(depth, 4, KinectNoise(), intensity=grey)  # no dark dropout without it switched on
     assert np.array_equal(plain, apply_noise(depth, 4, KinectNoise()))
     sl = structured_light()
-    assert all(getattr(sl, f) != getattr(KinectNoise(), f) for f in STRUCTURED_LIGHT_FIELDS if f != "dark_grey")
+    # edge mixing stays off in the fitted model (the rendered geometry already gives more flying pixels than real)
+    switched = [f for f in STRUCTURED_LIGHT_FIELDS if f not in ("dark_grey", "edge_mixing")]
+    assert all(getattr(sl, f) != getattr(KinectNoise(), f) for f in switched)
 
 
 def test_registration_leaves_a_narrower_band_right_of_near_objects():
@@ -105,13 +107,17 @@ def test_registration_leaves_a_narrower_band_right_of_near_objects():
     z[:, 200:300] = 1.0
     depth = np.rint(z * 1000).astype(np.uint16)
     only_shadows = replace(
-        structured_light(), axial_noise=False, quantise=False, lateral_sigma_px=0.0, dark_dropout=0.0, edge_mixing=0.0
+        structured_light(), axial_noise=False, quantise=False, lateral_sigma_px=0.0, dark_dropout=0.0, shadow_fill_px=0
     )
     out = apply_noise(depth, 0, only_shadows)
     left = np.count_nonzero(out[0, :200] == 0)
     right = np.count_nonzero(out[0, 300:] == 0)
     assert left == pytest.approx(525 * 0.05 * 0.5, abs=1.5)  # projector 5 cm from the delivered view
     assert right == pytest.approx(525 * 0.025 * 0.5, abs=1.5)  # IR camera 2.5 cm the other way
+    filled = apply_noise(depth, 0, replace(only_shadows, shadow_fill_px=2))
+    # each shadow run loses its 2 pixels away from the object; the pixels beside the object stay missing
+    assert np.count_nonzero(filled[0, :200] == 0) == left - 2 and filled[0, 199] == 0
+    assert np.count_nonzero(filled[0, 300:] == 0) == right - 2 and filled[0, 300] == 0
 
 
 def test_dark_surfaces_drop_out_and_correlated_noise_is_smooth():
@@ -125,9 +131,16 @@ def test_dark_surfaces_drop_out_and_correlated_noise_is_smooth():
     out = apply_noise(depth, 1, replace(structured_light(), dark_dropout=0.5, quantise=False), intensity=grey)
     assert np.mean(out[:, :100] == 0) == pytest.approx(0.5, abs=0.05) and np.mean(out[:, 105:] == 0) == 0
     correlated = replace(
-        structured_light(), quantise=False, lateral_sigma_px=0.0, dark_dropout=0.0, correlated_fraction=1.0
+        structured_light(),
+        quantise=False,
+        lateral_sigma_px=0.0,
+        dark_dropout=0.0,
+        correlated_fraction=1.0,
+        correlated_fade_m=None,
     )
     a = apply_noise(depth, 2, correlated).astype(np.float64)
     independent = apply_noise(depth, 2, replace(correlated, correlated_fraction=0.0)).astype(np.float64)
     neighbour_corr = lambda x: np.corrcoef(x[:, :-1].ravel(), x[:, 1:].ravel())[0, 1]  # noqa: E731
     assert neighbour_corr(a) > 0.8 > 0.2 > neighbour_corr(independent)
+    faded = apply_noise(depth, 2, replace(correlated, correlated_fade_m=(0.8, 1.2))).astype(np.float64)
+    assert neighbour_corr(faded) < 0.2  # 1.5 m is beyond the fade: independent noise only

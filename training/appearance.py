@@ -15,8 +15,11 @@ upload (:func:`service.imaging.decode_intensity`: OpenCV's BGR to grey), in this
 
 Pixels: (u, v) = (column, row). Grey levels 0-255. Everything is drawn from ``rng``; the same draws give
 the same image. Fitted to the real frames' statistics (``part-train realism``; figures in
-models/experiments.md): real grey mean 161 / std 36 in the ROI, gradient magnitude inside objects 68 and
-on the support 6.5 grey levels per pixel, object-to-support contrast 27.
+models/experiments.md; with ``training.kinect.structured_light()``, 40 scenes, synthetic in brackets): real
+grey mean 161 (159) / std 36 (49) in the ROI, 5th / 95th percentile 100 / 221 (82 / 237), gradient magnitude
+inside objects 68 (69) and on the support 6.5 (7.0) grey levels per pixel (supports get at most 2% texture),
+object-to-support contrast 27 (35). The grey std and the contrast stay above real: the real ROI is one
+uniform table top under even light, the synthetic one a floor with the renderer's shading fall-off.
 """
 
 from __future__ import annotations
@@ -37,9 +40,11 @@ class AppearanceConfig:
 
     enabled: bool = False
     #: Saturation of the per-part albedo colour (0 = grey).
-    saturation: tuple[float, float] = (0.0, 0.7)
+    saturation: tuple[float, float] = (0.0, 0.6)
     #: Relative amplitude of a part's texture.
     texture_strength: tuple[float, float] = (0.1, 0.45)
+    #: Relative amplitude of the support's (part index 0: floor, table, walls) texture.
+    support_texture_strength: tuple[float, float] = (0.0, 0.02)
     #: Period / correlation length of the textures, pixels.
     texture_scale_px: tuple[float, float] = (3.0, 30.0)
     #: Chance that a part (not the support) carries a printed label.
@@ -47,10 +52,10 @@ class AppearanceConfig:
     #: Per-channel gain of the light colour, around 1.
     light_tint: float = 0.15
     #: Camera exposure gain and gamma (output = 255 (gain x / 255) ^ (1 / gamma)).
-    gain: tuple[float, float] = (0.9, 1.9)
-    gamma: tuple[float, float] = (0.8, 1.4)
+    gain: tuple[float, float] = (1.15, 1.45)
+    gamma: tuple[float, float] = (1.0, 1.6)
     #: Standard deviation of the sensor noise, grey levels.
-    sensor_noise: tuple[float, float] = (1.0, 4.0)
+    sensor_noise: tuple[float, float] = (1.0, 2.5)
     #: Gaussian blur sigma of the optics, pixels.
     blur_px: tuple[float, float] = (0.5, 1.0)
 
@@ -130,7 +135,8 @@ def randomise_appearance(
         v0, v1, u0, u1 = vv.min(), vv.max() + 1, uu.min(), uu.max() + 1
         box = (v1 - v0, u1 - u0)
         kind = TEXTURES[int(rng.integers(len(TEXTURES)))]
-        factor = texture(rng, box, kind, _uniform(rng, config.texture_strength), _uniform(rng, config.texture_scale_px))
+        strength = _uniform(rng, config.texture_strength if region > 0 else config.support_texture_strength)
+        factor = texture(rng, box, kind, strength, _uniform(rng, config.texture_scale_px))
         if region > 0 and rng.random() < config.label_probability:
             factor = factor * _label(rng, box)
         gains = _colour(rng, _uniform(rng, config.saturation))

@@ -25,7 +25,9 @@ its bytes; :func:`structured_light` returns them switched on, fitted to real fra
   than ``dark_grey`` (the rendered grey stands in for the IR reflectance; needs ``intensity``).
 - Correlated axial noise: ``correlated_fraction`` of the axial variance comes as a smooth field (Gaussian
   draws every ``correlated_cell_px`` pixels, interpolated bilinearly), as the sensor's block matching
-  correlates neighbouring errors; ``axial_quadratic`` replaces Nguyen's 0.0019 m^-1.
+  correlates neighbouring errors; with ``correlated_fade_m`` the share falls linearly to 0 between the two
+  depths; ``axial_quadratic`` replaces Nguyen's 0.0019 m^-1.
+- Shadow fill: the outer ``shadow_fill_px`` pixels of each shadow run (away from the occluder) keep a reading.
 - Edge mixing: each pixel next to a depth jump (``> 0.04 z`` to a horizontal neighbour) reads a depth
   between its own and the neighbour's with probability ``edge_mixing`` (flying pixels).
 
@@ -64,7 +66,12 @@ class KinectNoise:
     axial_quadratic: float = 0.0019
     correlated_fraction: float = 0.0
     correlated_cell_px: int = 4
+    #: (near, far) metres: the correlated share is ``correlated_fraction`` up to near, falls linearly to 0 at far
+    #: (the real normal error stays about constant with distance; a fixed share makes it grow); None: fixed.
+    correlated_fade_m: tuple[float, float] | None = None
     registered_offset_m: float = 0.0
+    #: Outer pixels of each shadow run (the end away from the occluder) that still get a reading.
+    shadow_fill_px: int = 0
     dark_grey: float = 50.0
     dark_dropout: float = 0.0
     edge_mixing: float = 0.0
@@ -75,7 +82,9 @@ STRUCTURED_LIGHT_FIELDS: tuple[str, ...] = (
     "axial_quadratic",
     "correlated_fraction",
     "correlated_cell_px",
+    "correlated_fade_m",
     "registered_offset_m",
+    "shadow_fill_px",
     "dark_grey",
     "dark_dropout",
     "edge_mixing",
@@ -83,24 +92,30 @@ STRUCTURED_LIGHT_FIELDS: tuple[str, ...] = (
 
 
 def structured_light() -> KinectNoise:
-    """The Kinect v1 model fitted to the real frames of ``../shared/data/real`` (``part-train realism``).
+    """The Kinect v1 model fitted to the real frames of ``../shared/data/real`` (``part-train realism``), with
+    :class:`training.appearance.AppearanceConfig` ``(enabled=True)`` on; 40-scene dataset, seed 3, 0.6-3 m.
 
-    Fitted to (real, 45 mOSD table frames + the PCL office floor; figures in models/experiments.md):
-    plane residual robust std 2.07 / 3.74 / 8.06 / 15.5 mm at z 0.6-1 / 1-1.5 / 1.5-2 / 2-3 m
-    (``axial_quadratic`` 0.0035, with quantisation); median normal error on planes 3.3 / 2.6 / 2.9 / 3.9
-    degrees (``correlated_fraction``, ``correlated_cell_px``); missing depth in an 8-pixel band left of
-    objects 45.6%, right 35.3% (``registered_offset_m`` 0.025: the Kinect's colour camera sits 2.5 cm from
-    its IR camera towards the projector); missing on dark pixels (grey < 50) 9.4% (``dark_dropout``);
-    flying pixels at depth edges 0.5% (``edge_mixing``).
+    Fitted to (real: 45 mOSD table frames + the PCL office floor; synthetic with this model in brackets; table
+    in models/experiments.md): plane residual robust std 2.07 / 3.74 / 8.06 / 15.5 mm at z 0.6-1 / 1-1.5 /
+    1.5-2 / 2-3 m (2.09 / 4.33 / 8.37 / 15.8; ``axial_quadratic`` 0.0031, with quantisation); median normal
+    error on planes 3.34 / 2.59 / 2.88 / 3.91 degrees (3.43 / 2.62 / 2.47 / 4.39; ``correlated_fraction`` 0.6
+    in 6-pixel cells up to 1.2 m, fading to none at 1.6 m: beyond, the independent noise alone gives the real
+    error); missing depth in an 8-pixel band left of objects 45.6%, right 35.3% (52.4 / 41.2%;
+    ``registered_offset_m`` 0.025: the colour camera sits 2.5 cm from the IR camera towards the projector;
+    ``shadow_fill_px`` 1: the block matcher reads the outer pixel of a shadow); missing on dark pixels (grey
+    < 50) 9.4% (7.9%, ``dark_dropout``). Flying pixels at depth edges 0.83% (7.5% with ``edge_mixing`` 0):
+    the synthetic share comes from the rendered geometry (thin and slanted parts beside edges), not the
+    sensor, so edge mixing stays off; it cannot reach the real figure with mOSD's boxes and cylinders.
     """
     return KinectNoise(
-        axial_quadratic=0.0035,
+        axial_quadratic=0.0031,
         correlated_fraction=0.6,
         correlated_cell_px=6,
+        correlated_fade_m=(1.2, 1.6),
         registered_offset_m=0.025,
+        shadow_fill_px=1,
         dark_grey=50.0,
         dark_dropout=0.3,
-        edge_mixing=0.02,
     )
 
 
@@ -174,6 +189,15 @@ def smooth_normal(rng: np.random.Generator, shape: tuple[int, int], cell_px: int
     return field / np.float32(max(float(field.std()), 1e-6))
 
 
+def _fill_shadow_ends(shadow: np.ndarray, fill_px: int) -> np.ndarray:
+    """``shadow`` (H, W) bool without the ``fill_px`` leftmost pixels of each run along a row."""
+    kept = shadow.copy()
+    for k in range(1, fill_px + 1):
+        kept[:, k:] &= shadow[:, :-k]
+        kept[:, :k] = False
+    return kept
+
+
 def _mix_edges(z: np.ndarray, rng: np.random.Generator, probability: float) -> np.ndarray:
     """``z`` (metres, 0 = none) with each pixel beside a horizontal depth jump read, with ``probability``,
     at a uniform mix of its depth and the neighbour's across the jump."""
@@ -218,9 +242,10 @@ def apply_noise(
     if noise.projector_shadows:
         clean = np.where(missing, np.nan, z)
         offset = noise.registered_offset_m
-        missing |= projector_shadow(clean, noise.baseline_m - offset, noise.focal_px)
+        fill = noise.shadow_fill_px
+        missing |= _fill_shadow_ends(projector_shadow(clean, noise.baseline_m - offset, noise.focal_px), fill)
         if offset > 0:  # hidden from the IR camera, at -offset along x from the delivered view
-            missing |= projector_shadow(clean[:, ::-1], offset, noise.focal_px)[:, ::-1]
+            missing |= _fill_shadow_ends(projector_shadow(clean[:, ::-1], offset, noise.focal_px), fill)[:, ::-1]
     if noise.grazing_angle_deg is not None and cos_incidence is not None:
         missing |= cos_incidence < np.cos(np.radians(noise.grazing_angle_deg))
     if noise.dark_dropout > 0 and intensity is not None:
@@ -239,9 +264,12 @@ def apply_noise(
     if noise.axial_noise:
         sigma = axial_sigma(zv, noise.axial_quadratic).astype(np.float32)
         if noise.correlated_fraction > 0:
-            f = noise.correlated_fraction
+            f = np.float32(noise.correlated_fraction)
+            if noise.correlated_fade_m is not None:
+                near, far = noise.correlated_fade_m
+                f = f * np.clip((far - zv) / (far - near), 0.0, 1.0).astype(np.float32)
             smooth = smooth_normal(extra, (h, w), noise.correlated_cell_px)[valid]
-            draws = standard_normal(rng, zv.shape) * np.float32(np.sqrt(1 - f)) + smooth * np.float32(np.sqrt(f))
+            draws = standard_normal(rng, zv.shape) * np.sqrt(1 - f) + smooth * np.sqrt(f)
         else:
             draws = standard_normal(rng, zv.shape)
         zv = zv + draws * sigma

@@ -24,8 +24,8 @@ Statistics (distances are camera-frame z in metres, angles in degrees, grey leve
   dark pixels (grey < ``DARK_GREY``) of the ROI.
 - ``flying_share``: at depth edges (readings ``EDGE_STEP_PX`` apart either way along a row or column that
   differ by more than ``max(0.04 m, 0.04 z)`` and by 3 times more than the readings another ``2 EDGE_STEP_PX``
-  further out on each side: a jump, not a slanted surface), the share of the readings between them whose depth lies
-  more than 15% of the jump away from both sides.
+  further out on each side: a jump, not a slanted surface) whose near side is nearer than ``FLYING_MAX_Z_M``, the
+  share of the readings between them whose depth lies more than 15% of the jump away from both sides.
 - intensity (grey as the service converts colour, :func:`service.imaging.decode_intensity`): mean,
   standard deviation and 5th/95th percentiles in the ROI, a 16-bin histogram; the mean Sobel gradient
   magnitude inside objects and on the support, away from their outlines (texture); the median over
@@ -56,6 +56,10 @@ BAND_PX = 8
 DARK_GREY = 50
 #: Distance in pixels of the readings on either side of a depth edge.
 EDGE_STEP_PX = 3
+#: Depth edges whose near side is farther than this are left out of the flying-pixel share, metres: the real
+#: frames' edges (mOSD tabletop objects) are nearer, and beyond it the axial noise alone (5 mm at 1.5 m, 17 at
+#: 2.5 m) puts readings more than 15% of a small jump away from both sides.
+FLYING_MAX_Z_M = 1.5
 #: Pixels of an object or support outline left out of the texture statistics (erosion radius).
 INNER_MARGIN_PX = 3
 #: Fewest readings of a plane bin that count.
@@ -244,7 +248,8 @@ def flying_counts(frame: RealismFrame) -> tuple[int, int]:
         gap = far - near
         with np.errstate(invalid="ignore"):
             slope = np.fmax(np.abs(a - outer_a), np.abs(b - outer_b))
-            edge = (gap > np.maximum(0.04, 0.04 * near)) & ~(slope * 3 > gap) & roi[:, 3 * s : w - 3 * s]
+            edge = (gap > np.maximum(0.04, 0.04 * near)) & ~(slope * 3 > gap) & (near < FLYING_MAX_Z_M)
+            edge &= roi[:, 3 * s : w - 3 * s]
             for k in range(-s + 1, s):
                 m = z[:, 3 * s + k : w - 3 * s + k]
                 ok = edge & np.isfinite(m)
