@@ -67,6 +67,12 @@ def generate(
     finalize_only: bool = typer.Option(False, "--finalize", help="Only write the manifest (all shards present)."),
     clean_segments: bool = typer.Option(False, "--clean-segments", help="One segment per part, no corruption."),
     no_noise: bool = typer.Option(False, "--no-noise", help="Keep the clean rendered depth."),
+    structured_light: bool = typer.Option(
+        False, "--structured-light", help="Kinect noise with the structured-light extensions fitted to real frames."
+    ),
+    appearance: bool = typer.Option(
+        False, "--appearance", help="Randomise the intensity image: textures, labels, colour, light, camera."
+    ),
     scenes_kind: str = typer.Option(
         "single", "--scenes-kind", help="single (one object alone, the paper's) | room (training.rooms)."
     ),
@@ -95,10 +101,14 @@ def generate(
         if scenes == 0 and not (test_scenes or val_scenes):
             _fail("--scenes 0 generates only the splits given by --test-scenes / --val-scenes: give one", code=2)
     from service.segmentation import SegmenterParams
+    from training import kinect
+    from training.appearance import AppearanceConfig
     from training.kinect import KinectNoise
     from training.segmenter import SegmenterConfig
 
-    noise = KinectNoise(enabled=not no_noise)
+    if no_noise and structured_light:
+        _fail("--no-noise and --structured-light contradict each other: give one", code=2)
+    noise = kinect.structured_light() if structured_light else KinectNoise(enabled=not no_noise)
     segmenter = SegmenterConfig.clean(mask_invalid_depth=True) if clean_segments else SegmenterConfig()
     if coseg is not None:
         names = data_engine.render_coseg_frames(coseg, out, class_name, scenes, seed, noise=noise, segmenter=segmenter)
@@ -123,6 +133,7 @@ def generate(
         segmenter=segmenter,
         scenes_kind=scenes_kind,
         segmenter_masks=SegmenterParams() if segmenter_masks else None,
+        appearance=AppearanceConfig(enabled=appearance),
     )
     manifest = data_engine.generate(out, settings, workers, frames, _parse_shard(shard), progress)
     if manifest is None:

@@ -341,6 +341,7 @@ def room_scene(
         settings.segmenter,
         settings.classes,
         settings.kinds,
+        appearance=settings.appearance,
     )
 
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -452,6 +452,7 @@ def make_room_scene(
     kinds: Sequence[str] = (),
     with_crops: bool = True,
     max_attempts: int = 8,
+    appearance=None,
 ) -> RoomSample:
     """Draw, render, corrupt and segment one room scene (and crop every segmented object).
 
@@ -460,6 +461,7 @@ def make_room_scene(
     """
     from service.camera import depth_to_metres
     from service.crops import crop_object
+    from training.appearance import randomise_appearance
     from training.kinect import KinectNoise, apply_noise
     from training.render import render_room
     from training.segmenter import SegmenterConfig
@@ -470,7 +472,12 @@ def make_room_scene(
         used = seed if attempt == 0 else int(np.random.SeedSequence([seed, attempt]).generate_state(1)[0])
         layout = sample_layout(used, class_pool, distractor_pool, target_of, config, looks, classes, kinds)
         frame = render_room(layout.placed, layout.view)
-        noisy = apply_noise(frame.depth, used, noise, frame.cos_incidence)
+        if appearance is not None and appearance.enabled:  # before the noise, as training.data_engine.make_scene
+            regions = frame.instance.astype(np.int32) * (len(FULL_PARTS) + 2) + frame.part_index  # parts per object
+            rng = np.random.default_rng([used, 4])
+            grey, _ = randomise_appearance(frame.intensity, regions, rng, appearance, frame.depth)
+            frame = replace(frame, intensity=grey)
+        noisy = apply_noise(frame.depth, used, noise, frame.cos_incidence, frame.intensity)
         segments, labels = segment_objects(frame, noisy, used, segmenter)
         objects = []
         for placed, spec, pose, rotation, mine in zip(
