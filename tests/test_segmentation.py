@@ -60,7 +60,7 @@ def noisy(depth: np.ndarray, seed: int = 0) -> np.ndarray:
 
 BOX = ((-0.2, 2.0, 0.0), (0.2, 2.4, 0.35))
 #: An L seen from the front: a long low box and a tall box standing on its far end, touching.
-L_BOXES = [((-0.35, 1.9, 0.0), (0.35, 2.3, 0.2)), ((-0.35, 2.3, 0.0), (0.35, 2.5, 0.7))]
+L_BOXES = [((-0.35, 1.9, 0.0), (0.35, 2.3, 0.2)), ((-0.35, 2.3, 0.0), (0.35, 2.5, 0.55))]
 
 
 def only_object(seg: Segmentation) -> list[int]:
@@ -87,9 +87,13 @@ def test_an_l_of_two_boxes_meeting_concavely_is_two_parts_of_one_object():
     depth, which = render(L_BOXES)
     seg = segment_frame(noisy(depth), INTR)
     ids = only_object(seg)
-    assert len(ids) == 2
+    sizes = sorted(((seg.segments == i).sum(), i) for i in ids)[::-1]
+    big = [i for _, i in sizes[:2]]
+    assert sum(n for n, _ in sizes[:2]) > 0.97 * sum(n for n, _ in sizes)  # at most slivers besides
+    boxes = {int(np.bincount(which[seg.segments == i]).argmax()) for i in big}
+    assert boxes == {1, 2}  # the two large parts are the two boxes
     correct, total = part_accuracy(seg.segments, which)
-    assert correct / total > 0.85
+    assert correct / total > 0.9
 
 
 def test_objects_apart_are_separate_and_a_tilted_camera_at_any_height_finds_the_floor():

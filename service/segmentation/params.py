@@ -30,7 +30,7 @@ class SegmenterParams:
     normal_window_patches: int = 3
 
     #: Support planes: at most this many, each found by RANSAC over patches with normals.
-    max_planes: int = 3
+    max_planes: int = 5
     #: RANSAC hypotheses per plane (one patch each: its centroid and normal) and its random seed.
     ransac_hypotheses: int = 48
     ransac_seed: int = 0
@@ -39,9 +39,12 @@ class SegmenterParams:
     plane_distance_b_per_m: float = 0.006
     plane_angle_deg: float = 20.0
     #: The largest plane needs this share of the valid patches; each further plane the second share and
-    #: a connected piece that reaches the frame's outline (image border or the outer no-reading area).
+    #: a connected piece that reaches the frame's outline.
     min_plane_fraction: float = 0.1
     min_extra_plane_fraction: float = 0.05
+    #: The frame's outline: patches within this many pixels of the image border (Kinect frames have a rim
+    #: of up to about 30 pixels without readings).
+    outline_band_px: int = 32
 
     #: Objects smaller than this (pixels) are dropped.
     min_object_px: int = 300

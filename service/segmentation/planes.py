@@ -3,10 +3,10 @@
 No assumption about where the floor is: the camera may be tilted and at any height. Each hypothesis is one
 patch's centroid and normal; a patch supports a plane when it lies within ``a + b z^2`` metres of it and its
 normal is within ``plane_angle_deg``. The best hypothesis (most supporting patches among those not yet
-taken by an earlier plane, each patch counted once) is refitted by least squares (twice) to its supporters.
+taken by an earlier plane, each patch counted once) is refitted by least squares to its supporters.
 The largest plane must hold ``min_plane_fraction`` of the valid patches; each further plane
-``min_extra_plane_fraction`` and a connected piece that reaches the frame's outline (the image border or the
-no-reading area around the frame), so that a table-like seat or box top in mid-frame is not taken for support.
+``min_extra_plane_fraction`` and a connected piece that reaches the frame's outline (within ``outline_band_px``
+of the image border), so that a table-like seat or box top in mid-frame is not taken for support.
 """
 
 from __future__ import annotations
@@ -38,15 +38,13 @@ class Plane:
         return {"normal": list(self.normal), "offset_m": self.offset, "pixels": self.pixels}
 
 
-def outline_mask(valid: np.ndarray) -> np.ndarray:
-    """(R, C) bool: patches on the frame's outline (the grid border, or next to a missing patch that is
-    connected to the grid border)."""
-    missing = (~valid).astype(np.uint8)
-    padded = np.pad(missing, 1, constant_values=1)
-    _, labels = cv2.connectedComponents(padded, connectivity=4)
-    outside = (labels == labels[0, 0])[1:-1, 1:-1] & ~valid
-    near = cv2.dilate(outside.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    near[0, :] = near[-1, :] = near[:, 0] = near[:, -1] = True
+def outline_mask(valid: np.ndarray, band: int) -> np.ndarray:
+    """(R, C) bool: valid patches on the frame's outline, within ``band`` patches of the grid border (a
+    Kinect frame has a rim without readings, so the image border itself often has none)."""
+    near = np.zeros(valid.shape, dtype=bool)
+    band = max(band, 1)
+    near[:band] = near[-band:] = True
+    near[:, :band] = near[:, -band:] = True
     return near & valid
 
 
@@ -54,7 +52,7 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
     """Support planes, the (R, C) int8 plane index of each patch (-1 = none) and the outline mask."""
     rows, cols = grid.valid.shape
     label = np.full((rows, cols), -1, dtype=np.int8)
-    outline = outline_mask(grid.valid)
+    outline = outline_mask(grid.valid, params.outline_band_px // params.patch_px)
     planes: list[Plane] = []
     n_valid = int(grid.valid.sum())
     if n_valid == 0:
@@ -105,49 +103,6 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         loose_free &= ~on
         pixels = int(counts[cells].sum())
         planes.append(Plane(tuple(float(c) for c in normal), float(offset), pixels))
-    return planes, label, outline
-    points = grid.points.reshape(-1, 3)
-    normals = grid.normals.reshape(-1, 3)
-    z = points[:, 2]
-    tolerance = np.float32(params.plane_distance_a_m) + np.float32(params.plane_distance_b_per_m) * z * z
-    cos_angle = np.float32(np.cos(np.radians(params.plane_angle_deg)))
-    free = grid.has_normal.reshape(-1).copy()
-    valid_flat = grid.valid.reshape(-1)
-    rng = np.random.default_rng(params.ransac_seed)
-    for _ in range(params.max_planes):
-        candidates = np.flatnonzero(free)
-        needed = (params.min_extra_plane_fraction if planes else params.min_plane_fraction) * n_valid
-        if len(candidates) < max(3, needed):
-            break
-        # Hypotheses are seeded and scored on a random sample of the free patches.
-        sample = rng.choice(candidates, size=min(_SAMPLE, len(candidates)), replace=False)
-        seeds = sample[: params.ransac_hypotheses]
-        hyp_n = normals[seeds]  # (K, 3)
-        hyp_d = -np.einsum("ki,ki->k", hyp_n, points[seeds])
-        dist = np.abs(points[sample] @ hyp_n.T + hyp_d[None, :])  # (M, K)
-        agree = normals[sample] @ hyp_n.T > cos_angle
-        score = ((dist < tolerance[sample, None]) & agree).sum(axis=0)
-        best = int(np.argmax(score))
-        normal, offset = hyp_n[best].astype(np.float64), float(hyp_d[best])
-        members = free
-        for _ in range(2):
-            members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
-            if members.sum() < 3:
-                break
-            normal, offset = _fit(points[members])
-        members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
-        # Patches without a normal that lie on the plane (near its edges) belong to it too.
-        loose = valid_flat & ~grid.has_normal.reshape(-1) & (label.reshape(-1) < 0)
-        members |= loose & (np.abs(points @ normal.astype(np.float32) + np.float32(offset)) < tolerance)
-        if members.sum() < needed and not planes:
-            break  # the best plane is too small: no support surface in view
-        if members.sum() < needed or (planes and not _reaches_outline(members.reshape(rows, cols), outline)):
-            free &= ~members  # not support: its patches stay for the objects, but seed no further plane
-            continue
-        label.reshape(-1)[members] = len(planes)
-        free &= ~members
-        pixels = int(grid.pixel_count.reshape(-1)[members].sum())
-        planes.append(Plane(tuple(float(c) for c in normal), offset, pixels))
     return planes, label, outline
 
 
