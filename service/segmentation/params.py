@@ -37,7 +37,7 @@ class SegmenterParams:
     #: A patch lies on a plane within a + b z^2 metres of it and with its normal within this angle.
     plane_distance_a_m: float = 0.01
     plane_distance_b_per_m: float = 0.006
-    plane_angle_deg: float = 20.0
+    plane_angle_deg: float = 30.0
     #: The largest plane needs this share of the valid patches; each further plane the second share and
     #: a connected piece that reaches the frame's outline.
     min_plane_fraction: float = 0.1
