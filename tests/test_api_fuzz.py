@@ -3,9 +3,12 @@ frames/options for ``/v1/perceive``. Nothing may answer 5xx; every error has the
 
 from __future__ import annotations
 
+import base64
+import io
 import json
 
 import numpy as np
+import pytest
 import schemathesis
 from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, given, settings
@@ -17,6 +20,7 @@ from service.model import PartModel
 from tests.api_fixtures import encode_frame, multipart, png, synthetic_frame
 from tests.conftest import REPO
 from tests.fixture_model import build_tiny_model
+from tests.test_imaging import npy, npy_with_header
 
 schema = schemathesis.openapi.from_path(REPO / "openapi" / "openapi.json")
 _APP = None
@@ -96,3 +100,87 @@ def test_random_frames_and_options_never_500(size, other, same_size, depth_dtype
 def test_valid_frame_through_the_fuzz_app():
     response = TestClient(_app()).post("/v1/perceive", **multipart(encode_frame(synthetic_frame())))
     assert response.status_code == 200
+
+
+def _npy_frame(frame: dict[str, np.ndarray]) -> dict[str, bytes]:
+    """The frame as .npy files; colour in RGB order (the fixtures' arrays are OpenCV's BGR)."""
+    return {"rgb": npy(frame["rgb"][..., ::-1]), "depth": npy(frame["depth"]), "segments": npy(frame["segments"])}
+
+
+def _npy_multipart(files: dict[str, bytes], media_type: str = "application/x-npy") -> dict:
+    return {"files": {k: (f"{k}.npy", v, media_type) for k, v in files.items()}}
+
+
+def test_npy_frame_answers_as_its_png_twin_in_multipart_and_json():
+    client = TestClient(_app())
+    frame = synthetic_frame()
+    expected = client.post("/v1/perceive", **multipart(encode_frame(frame))).json()
+    files = _npy_frame(frame)
+    for media_type in ("application/x-npy", "application/octet-stream"):  # recognised by the magic bytes
+        response = client.post("/v1/perceive", **_npy_multipart(files, media_type))
+        assert response.status_code == 200, response.text
+        assert response.json()["objects"] == expected["objects"]
+    body = {k: base64.b64encode(v).decode() for k, v in files.items()}
+    response = client.post("/v1/perceive", json=body)
+    assert response.status_code == 200, response.text
+    assert response.json()["objects"] == expected["objects"]
+    mixed = {**encode_frame(frame), "depth": files["depth"]}  # .npy and PNG fields in one request
+    assert client.post("/v1/perceive", **multipart(mixed)).json()["objects"] == expected["objects"]
+
+
+def _pickled() -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, np.array([{"a": 1}], dtype=object), allow_pickle=True)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize(
+    ("field", "data", "status", "message"),
+    [
+        ("segments", _pickled(), 422, "got dtype object"),
+        ("depth", npy(np.zeros((120, 160), np.float32)), 422, "uint16, got dtype float32"),
+        ("rgb", npy(np.zeros((120, 160, 4), np.uint8)), 422, "got (120, 160, 4)"),
+        ("depth", npy(np.zeros((120, 160), np.uint16))[:-7], 422, "bytes of .npy array data"),
+        (
+            "rgb",
+            npy_with_header("{'descr': '|u1', 'fortran_order': False, 'shape': (200000, 180000, 3)}", b"\0" * 8),
+            413,
+            "more than the limit",
+        ),
+        ("segments", b"\x93NUMPY\x01\x00\xff\xff{", 422, "unreadable .npy header"),
+    ],
+)
+def test_bad_npy_answers_4xx_naming_the_field(field, data, status, message):
+    files = {**_npy_frame(synthetic_frame()), field: data}
+    for kwargs in (_npy_multipart(files), {"json": {k: base64.b64encode(v).decode() for k, v in files.items()}}):
+        response = TestClient(_app()).post("/v1/perceive", **kwargs)
+        assert response.status_code == status, response.text
+        error = response.json()["error"]
+        assert error["field"] == field and message in error["message"]
+
+
+_NPY_DTYPES = st.sampled_from(["|u1", "<u2", ">u2", "<u4", "<i2", "<f4", "|b1", "|O", "<U3", "|V4"])
+
+
+@given(
+    field=st.sampled_from(["rgb", "depth", "segments"]),
+    dtype=_NPY_DTYPES,
+    shape=st.lists(st.integers(-1, 40), min_size=0, max_size=4).map(tuple),
+    fortran=st.booleans(),
+    cut=st.integers(-3, 64),
+    header_text=st.none() | st.text(st.characters(max_codepoint=255), max_size=80),
+)
+@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+def test_random_npy_fields_never_500(field, dtype, shape, fortran, cut, header_text):
+    """Hand-made .npy headers (any dtype, rank, order, possibly a garbage header) and bodies cut or padded by
+    ``cut`` bytes: always a 2xx or a 4xx naming the field."""
+    header = f"{{'descr': {dtype!r}, 'fortran_order': {fortran}, 'shape': {shape}}}"
+    header = header if header_text is None else header_text
+    itemsize = 4 if dtype == "|O" else np.dtype(dtype).itemsize
+    size = itemsize * int(np.prod([max(d, 0) for d in shape]))
+    body = bytes(max(size - cut, 0)) if cut >= 0 else bytes(size + -cut)
+    files = {**_npy_frame(synthetic_frame(40, 40, 2)), field: npy_with_header(header, body)}
+    response = TestClient(_app()).post("/v1/perceive", **_npy_multipart(files))
+    _check(response)
+    if response.status_code >= 400:  # the app's 2 MB body limit answers 413 for the whole body
+        assert response.json()["error"]["field"] in ({field, "body"} if response.status_code == 413 else {field})

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 
@@ -83,7 +85,7 @@ def test_pixel_limit_is_checked_before_decoding():
     ("data", "message"),
     [
         (b"", "empty"),
-        (b"not an image at all", "not a PNG or JPEG"),
+        (b"not an image at all", "not a PNG, JPEG or .npy"),
         (png(np.zeros((50, 50), np.uint8))[:40], "cannot be decoded|unreadable"),
         (b"\xff\xd8\xff\xe0\x00\x10JFIF", "unreadable"),
     ],
@@ -91,3 +93,110 @@ def test_pixel_limit_is_checked_before_decoding():
 def test_undecodable_bytes(data, message):
     with pytest.raises(ImageError, match=message):
         decode_intensity(data, LIMIT)
+
+
+def npy(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def npy_with_header(header: str, body: bytes = b"", version: bytes = b"\x01\x00") -> bytes:
+    """A hand-made .npy file: magic, version, header length, the header dict text, then ``body``."""
+    text = header.encode("latin1") + b"\n"
+    length = len(text).to_bytes(2 if version == b"\x01\x00" else 4, "little")
+    return b"\x93NUMPY" + version + length + text + body
+
+
+def test_npy_images_decode_as_their_png_twins():
+    rgb = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
+    # .npy colour arrays are RGB; the PNG path reads the file's BGR order: both give the same grey.
+    assert np.array_equal(decode_intensity(npy(rgb), LIMIT), decode_intensity(png(rgb[..., ::-1]), LIMIT))
+    grey = rgb[..., 0]
+    assert np.array_equal(decode_intensity(npy(grey), LIMIT), grey)
+    assert np.array_equal(decode_intensity(npy(grey[..., None]), LIMIT), grey)
+    depth = rng.integers(0, 5000, (30, 40), dtype=np.uint16)
+    out = decode_depth(npy(depth), LIMIT)
+    assert out.dtype == np.uint16 and np.array_equal(out, depth)
+    for seg in (grey % 5, depth % 7):
+        out = decode_segments(npy(seg), LIMIT)
+        assert out.dtype == np.int32 and np.array_equal(out, seg)
+
+
+def test_npy_byte_order_and_fortran_order_are_loaded():
+    depth = rng.integers(0, 60000, (20, 30), dtype=np.uint16)
+    big_endian = decode_depth(npy(depth.astype(">u2")), LIMIT)
+    assert big_endian.dtype == np.uint16 and np.array_equal(big_endian, depth)
+    fortran = decode_depth(npy(np.asfortranarray(depth)), LIMIT)
+    assert fortran.flags.c_contiguous and np.array_equal(fortran, depth)
+    rgb = np.asfortranarray(rng.integers(0, 256, (20, 30, 3), dtype=np.uint8))
+    assert np.array_equal(decode_intensity(npy(rgb), LIMIT), decode_intensity(npy(np.ascontiguousarray(rgb)), LIMIT))
+
+
+_DEPTH = np.zeros((10, 12), np.uint16)
+
+
+@pytest.mark.parametrize(
+    ("decoder", "data", "message"),
+    [
+        (decode_depth, npy(_DEPTH.astype(np.float32)), "array of uint16, got dtype float32"),
+        (decode_depth, npy(_DEPTH.astype(np.uint8)), "array of uint16, got dtype uint8"),
+        (decode_depth, npy(_DEPTH.astype(np.int16)), "array of uint16, got dtype int16"),
+        (decode_intensity, npy(_DEPTH), "array of uint8, got dtype uint16"),
+        (decode_segments, npy(_DEPTH.astype(np.int32)), "uint8 or uint16, got dtype int32"),
+        (decode_segments, npy(np.zeros(3, [("a", "u1"), ("b", "u2")])), "got dtype"),
+        (decode_depth, npy(np.zeros(120, np.uint16)), r"shape \(H, W\), got \(120,\)"),
+        (decode_depth, npy(np.zeros((2, 10, 12), np.uint16)), r"shape \(H, W\), got \(2, 10, 12\)"),
+        (decode_depth, npy(np.zeros((10, 12, 3), np.uint16)), r"shape \(H, W\), got"),
+        (decode_intensity, npy(np.zeros((10, 12, 4), np.uint8)), r"\(H, W\) or \(H, W, 3\), got \(10, 12, 4\)"),
+        (decode_intensity, npy(np.zeros((0, 12), np.uint8)), "no pixels"),
+        (decode_depth, npy(np.uint16(7)), r"got \(\)"),
+        (decode_depth, npy(_DEPTH)[:-1], "holds 239 bytes of .npy array data, its header claims"),
+        (decode_depth, npy(_DEPTH) + b"\0\0", "holds 242 bytes"),
+        (decode_depth, npy(_DEPTH)[:30], "unreadable .npy header"),
+        (decode_depth, b"\x93NUMPY\x01", "unreadable .npy header"),
+        (decode_depth, npy(_DEPTH).replace(b"\x93NUMPY\x01", b"\x93NUMPY\x03", 1), "version 3.0"),
+        (decode_depth, npy_with_header("{'descr': '<u2', 'fortran_order': False}"), "unreadable .npy header"),
+        (decode_depth, npy_with_header("__import__('os').system('true')"), "unreadable .npy header"),
+        (decode_depth, npy_with_header("{'descr': '<u2', 'fortran_order': 0, 'shape': (2, 2)}"), "unreadable"),
+        (decode_depth, npy_with_header("{'descr': 'nope', 'fortran_order': False, 'shape': (2, 2)}"), "unreadable"),
+        (decode_depth, npy_with_header("{'descr': '<u2', 'fortran_order': False, 'shape': (-2, 2)}"), "no pixels"),
+        (decode_depth, npy_with_header("{" + " " * 20000 + "}", version=b"\x02\x00"), "unreadable .npy header"),
+    ],
+)
+def test_bad_npy_is_refused_naming_the_field(decoder, data, message):
+    with pytest.raises(ImageError, match=message) as info:
+        decoder(data, LIMIT, field="the_field")
+    assert info.value.field == "the_field"
+    assert not isinstance(info.value, ImageTooLargeError)
+
+
+def test_pickled_npy_is_refused_without_unpickling(tmp_path):
+    marker = tmp_path / "unpickled"
+    buffer = io.BytesIO()
+    np.save(buffer, np.array([_Marker(marker)], dtype=object), allow_pickle=True)
+    with pytest.raises(ImageError, match="got dtype object"):
+        decode_segments(buffer.getvalue(), LIMIT)
+    assert not marker.exists()
+
+
+class _Marker:
+    """Unpickling it creates a file: proof that a pickle was (not) loaded."""
+
+    def __init__(self, path):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (str(self.path), "w"))
+
+
+def test_npy_claiming_100_gb_is_refused_before_allocating():
+    huge = npy_with_header("{'descr': '|u1', 'fortran_order': False, 'shape': (200000, 180000, 3)}", b"\0" * 64)
+    with pytest.raises(ImageTooLargeError, match="180000x200000 pixels"):
+        decode_intensity(huge, LIMIT)
+    # Within the pixel limit but claiming far more bytes than sent: refused by the byte count, not loaded.
+    claims_more = npy_with_header("{'descr': '<u2', 'fortran_order': False, 'shape': (4096, 4096)}", b"\0" * 64)
+    with pytest.raises(ImageError, match="holds 64 bytes"):
+        decode_depth(claims_more, LIMIT)
+    with pytest.raises(ImageTooLargeError, match="12x10"):
+        decode_depth(npy(_DEPTH), max_pixels=119)
