@@ -21,7 +21,7 @@ $(VENV)/.runtime: pyproject.toml | $(BIN)/pip
 	touch $@
 
 $(VENV)/.dev: pyproject.toml | $(BIN)/pip
-	$(LOCKED) $(BIN)/pip install --quiet $(PIP_FLAGS) -e '.[train,test]'
+	$(LOCKED) $(BIN)/pip install --quiet $(PIP_FLAGS) -e '.[train,test,scale]'
 	touch $@ $(VENV)/.runtime
 
 ## Start the service on the shipped model at http://$(HOST):$(PORT)

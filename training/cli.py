@@ -83,6 +83,8 @@ def generate(
     coseg: Path | None = typer.Option(None, "--coseg", help="Render COSEG shapes (DIR/shapes, DIR/gt) as frames."),
     class_name: str = typer.Option("chair", "--class", help="Class of the COSEG shapes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
+    engine: str = typer.Option("local", "--engine", help="local (--workers processes) | ray (a Ray task a shard)."),
+    address: str | None = typer.Option(None, "--address", help="--engine ray: cluster to join (default: start Ray)."),
 ) -> None:
     """Generate the synthetic RGB-D dataset; with --scenes 0 and --test-scenes (and/or --val-scenes) only those
     splits (an evaluation set); with --coseg, frames of real COSEG shapes; with --finalize, only the manifest.
@@ -135,7 +137,16 @@ def generate(
         segmenter_masks=SegmenterParams() if segmenter_masks else None,
         appearance=AppearanceConfig(enabled=appearance),
     )
-    manifest = data_engine.generate(out, settings, workers, frames, _parse_shard(shard), progress)
+    if engine == "ray":
+        from training.ray_generate import generate_ray
+
+        if shard != "0/1":
+            _fail("--engine ray runs every missing shard itself: no --shard", code=2)
+        manifest = generate_ray(out, settings, frames, address)
+    elif engine == "local":
+        manifest = data_engine.generate(out, settings, workers, frames, _parse_shard(shard), progress)
+    else:
+        _fail(f"--engine must be local or ray, got {engine!r}", code=2)
     if manifest is None:
         typer.echo("shards written; other shards missing, run the rest then `part-train generate --finalize`")
     else:
