@@ -20,6 +20,7 @@ response's status and body, as wrk-style tools do, so it takes little CPU from t
 
     python benchmarks/bench_service.py                      # short run
     python benchmarks/bench_service.py --duration 120       # the full check with a 2-minute soak
+    python benchmarks/bench_service.py --encoding png npy   # p50 at c=1, frames/s at c=8: PNG beside .npy bodies
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import argparse
 import asyncio
 import contextlib
 import functools
+import io
 import json
 import os
 import signal
@@ -175,8 +177,50 @@ def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
 
 
 def _payload(files: dict[str, bytes]) -> dict:
-    """httpx ``files=`` of the request: the images as PNG file parts, ``options`` (JSON bytes) a plain field."""
-    return {k: (None, v) if k == "options" else (f"{k}.png", v, "image/png") for k, v in files.items()}
+    """httpx ``files=`` of the request: the images as PNG (or .npy) file parts, ``options`` (JSON bytes) a plain
+    field."""
+    return {k: (None, v) if k == "options" else _file_part(k, v) for k, v in files.items()}
+
+
+def _file_part(field: str, data: bytes) -> tuple[str, bytes, str]:
+    if data.startswith(b"\x93NUMPY"):
+        return f"{field}.npy", data, "application/x-npy"
+    return f"{field}.png", data, "image/png"
+
+
+def encode_npy(arrays: dict[str, np.ndarray]) -> dict[str, bytes]:
+    """The frame as .npy files, colour in RGB order (``frame_arrays`` is OpenCV's BGR)."""
+    out = {}
+    for k, v in arrays.items():
+        buffer = io.BytesIO()
+        np.save(buffer, np.ascontiguousarray(v[..., ::-1] if v.ndim == 3 else v), allow_pickle=False)
+        out[k] = buffer.getvalue()
+    return out
+
+
+def compare_encodings(model: Path, encodings: list[str], per_level: int, client: str) -> None:
+    """p50 at concurrency 1 and frames/s at concurrency 8 for each body encoding, on one server."""
+    arrays = frame_arrays()
+    bodies = {"png": encode(arrays), "npy": encode_npy(arrays)}
+    port = free_port()
+    proc = start_server(model, port, [])
+    try:
+        url = f"http://127.0.0.1:{port}"
+        print(
+            f"\n{'encoding':>8} {'body KB':>8} {'c=1 p50 ms':>11} {'c=1 p99 ms':>11} {'c=8 frames/s':>13} "
+            f"{'server ms':>10} {'steal c=1':>10} {'steal c=8':>10}"
+        )
+        for encoding in encodings:
+            files = bodies[encoding]
+            r = run_levels(url, files, [1, 8], per_level, proc.pid, client)
+            kb = sum(len(v) for v in files.values()) / 1024
+            print(
+                f"{encoding:>8} {kb:>8.0f} {r[1]['p50']:>11.2f} {r[1]['p99']:>11.2f} {r[8]['fps']:>13.1f} "
+                f"{r[8]['server_cpu_ms']:>10.1f} {r[1]['steal']:>10.0%} {r[8]['steal']:>10.0%}"
+            )
+    finally:
+        proc.terminate()
+        proc.wait(30)
 
 
 def raw_request(url: str, files: dict[str, bytes]) -> bytes:
@@ -352,6 +396,9 @@ def main() -> None:
         default=None,
         help="send this frame (PREFIX of PREFIX.rgb.png, PREFIX.depth.png, PREFIX.json) without a mask instead",
     )
+    parser.add_argument(
+        "--encoding", nargs="+", choices=["png", "npy"], help="only compare these body encodings (c=1 and c=8)"
+    )
     args = parser.parse_args()
     # A SIGTERM (timeout, kill) unwinds through the finally blocks, so the servers started here stop too.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -364,6 +411,9 @@ def main() -> None:
         print(f"model: tiny fixture model ({model}); the shipped model is not there yet")
     else:
         print(f"model: {model}")
+    if args.encoding:
+        compare_encodings(model, args.encoding, args.requests, args.client)
+        return
     if args.frame is not None:  # a frame sent without a mask: the service segments it (issue 14)
         files, options = frame_files(args.frame)
         onnx_ms = mask_free_model_ms(model, files, options)
