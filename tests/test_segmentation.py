@@ -220,3 +220,13 @@ def test_a_rendered_box_chair_is_one_object_cut_into_its_parts():
     assert len(seg.objects[0]) >= 3  # seat, back and legs are not one part
     correct, total = part_accuracy(seg.segments, truth)
     assert correct / total > 0.9
+
+
+def test_docs_give_every_parameter_with_its_default():
+    import dataclasses
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "conventions.md").read_text()
+    section = " ".join(text[text.index("## Bottom-up segmenter") :].split())
+    for f in dataclasses.fields(SegmenterParams):
+        value = getattr(SegmenterParams(), f.name)
+        assert f"`{f.name}` {value:g}" in section, f.name
