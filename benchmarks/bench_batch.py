@@ -3,7 +3,9 @@
 Builds a folder of ``--frames`` frames by copying the shared sample frames with small perturbations (depth noise
 of a few millimetres, intensity noise), starts ``python -m service.api.cli`` on a free port with ``--model`` (default:
 the tests' tiny fixture model), and runs the batch over it once per ``--concurrency`` value, each time into a fresh
-results file. Prints frames/s and the mean server-side time per frame. ``--offline`` adds the in-process pipeline.
+results file. Prints frames/s and the mean server-side time per frame. ``--offline`` adds the in-process pipeline,
+``--ray 1,2`` the Ray Data engine (``--engine ray``, local Ray on all cores) with 1 and 2 actors; Ray's start-up
+(``ray.init``) is timed apart, each run includes its actors' start and model load.
 
     python benchmarks/bench_batch.py                      # fixture model, 200 frames, concurrency 1, 4, 16
     python benchmarks/bench_batch.py --model models/part-perception.onnx --workers 2
@@ -19,6 +21,7 @@ import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import cv2
@@ -82,6 +85,25 @@ def run(frames, out: Path, backend, concurrency: int) -> tuple[float, int, int]:
     return summary.fps, summary.ok, summary.failed
 
 
+def ray_rows(frames, model: Path, tmp: Path, actor_counts: list[int]) -> list[tuple]:
+    """``--engine ray`` runs, one per actor count; prints Ray's start-up time."""
+    import ray
+
+    from service.ray_batch import JsonlOutput, init_ray, list_sources, run_ray_batch
+
+    t0 = time.perf_counter()
+    init_ray()
+    print(f"ray.init: {time.perf_counter() - t0:.1f} s")
+    sources = list_sources([str(frames[0].folder)])
+    rows = []
+    for actors in actor_counts:
+        output = JsonlOutput(tmp / f"ray-{actors}.jsonl")
+        summary = run_ray_batch(sources, output, model, actors=actors, show_progress=False)
+        rows.append((f"ray actors={actors}", summary.fps, summary.ok, summary.failed, float("nan")))
+    ray.shutdown()
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, help="ONNX model (default: the tests' tiny fixture model)")
@@ -90,6 +112,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=1, help="part-serve worker processes")
     parser.add_argument("--threads", type=int, default=0, help="part-serve onnxruntime threads (0 = per core)")
     parser.add_argument("--offline", action="store_true", help="also time the in-process pipeline (concurrency 1)")
+    parser.add_argument("--ray", default="", help="comma-separated actor counts for --engine ray (needs .[scale])")
     args = parser.parse_args()
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -117,6 +140,8 @@ def main() -> None:
         if args.offline:
             fps, ok, failed = run(frames, tmp / "offline.jsonl", OfflineBackend(model), 1)
             rows.append(("offline c=1", fps, ok, failed, float("nan")))
+        if args.ray:
+            rows += ray_rows(frames, model, tmp, [int(a) for a in args.ray.split(",")])
 
     print(f"part-batch over {args.frames} frames, model {args.model or 'tiny fixture'}, workers {args.workers}")
     print(f"{'mode':<14}{'frames/s':>10}{'ok':>6}{'failed':>8}{'server ms/frame':>17}")
