@@ -27,6 +27,7 @@ from service.crops import CROP_SIZE, crop_object, normalise, part_inputs, square
 from service.errors import FieldError
 from service.fusion import fuse_rotation, part_weights, vote_object_class
 from service.imaging import MAX_PIXELS, decode_depth, decode_intensity, decode_segments
+from service.labels import part_classes
 from service.model import ModelError, PartModel
 from service.options import PerceiveOptions
 from service.results import (
@@ -232,6 +233,7 @@ class Perceiver:
         self.segmenter_params = (
             SegmenterParams.from_dict(self.meta.segmenter) if self.meta.segmenter else SegmenterParams()
         )
+        self.part_classes = part_classes(self.meta.classes, self.meta.full_parts)  # the vote's class of each part
         self.needs_depth = bool(_DEPTH_CHANNELS & set(self.meta.channels))
         self.needs_normals = any(c.startswith("normal_") for c in self.meta.channels)
 
@@ -488,7 +490,7 @@ class Perceiver:
         ]
         object_class = rotation = None
         if rows.size:
-            votes = vote_object_class(full[rows], weights)
+            votes = vote_object_class(full[rows], weights, self.part_classes)
             best = int(np.argmax(votes))
             object_class = ObjectClassResult(
                 label=self.meta.classes[best],
