@@ -77,7 +77,11 @@ def test_soft_rotation_targets_peak_at_the_true_bin_and_wrap_around():
 def test_soft_targets_change_the_rotation_loss_only_when_asked():
     cfg = NetConfig(in_channels=1, heads=("rotation",))
     logits = {"rotation": torch.randn(4, 36)}
-    targets = {"rotation": torch.tensor([5.0, 95.0, 185.0, 355.0]), "rotation_bin": torch.tensor([0, 9, 18, 35])}
+    targets = {
+        "rotation": torch.tensor([5.0, 95.0, 185.0, 355.0]),
+        "rotation_bin": torch.tensor([0, 9, 18, 35]),
+        "rotation_weight": torch.ones(4),  # every part of one of the 8 classes
+    }
     hard = head_losses(logits, targets, cfg)["rotation"]
     assert torch.isclose(hard, torch.nn.functional.cross_entropy(logits["rotation"], targets["rotation_bin"]))
     assert not torch.isclose(head_losses(logits, targets, cfg, rotation_sigma=5.0)["rotation"], hard)

@@ -163,7 +163,7 @@ def test_concurrency_is_bounded_and_every_frame_is_written_once(tmp_path):
 
 def test_least_busy_dispatch_favours_the_faster_service(tmp_path):
     folder = copy_frames(tmp_path / "frames", copies=4)
-    fast, slow = TruthServer(folder, delay_s=0.005), TruthServer(folder, delay_s=0.1)
+    fast, slow = TruthServer(folder, delay_s=0.005), TruthServer(folder, delay_s=0.4)  # apart even on a busy host
     summary = _run(folder, tmp_path / "out.jsonl", _backend(fast, slow), concurrency=2)
     assert summary.ok == 20
     assert len(slow.served) >= 1 and len(fast.served) >= 2 * len(slow.served)  # round-robin: 10 each

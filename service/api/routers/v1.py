@@ -123,9 +123,9 @@ PERCEIVE_REQUEST_BODY = {
             "multipart/form-data": {
                 "schema": _MULTIPART_SCHEMA,
                 "encoding": {
-                    "rgb": {"contentType": "image/png, image/jpeg"},
-                    "depth": {"contentType": "image/png"},
-                    "segments": {"contentType": "image/png"},
+                    "rgb": {"contentType": "image/png, image/jpeg, application/x-npy"},
+                    "depth": {"contentType": "image/png, application/x-npy"},
+                    "segments": {"contentType": "image/png, application/x-npy"},
                 },
             },
             "application/json": {
