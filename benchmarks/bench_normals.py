@@ -17,7 +17,6 @@ Run: ``python benchmarks/bench_normals.py [--runs 10] [--rounds 5] [--seed 0]``
 from __future__ import annotations
 
 import argparse
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -27,6 +26,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pcl_harness import build_harness  # noqa: E402  (benchmarks/, the script's own folder)
 
 from service.camera import Intrinsics, back_project  # noqa: E402
 from service.crops import nearest_index  # noqa: E402
@@ -135,25 +136,6 @@ def time_ms(fn, runs: int) -> list[float]:
     return times
 
 
-def build_harness() -> str | None:
-    """Build the PCL harness if needed; returns None when ready, else why PCL is skipped."""
-    if HARNESS_BIN.exists() and HARNESS_BIN.stat().st_mtime >= HARNESS_SRC.stat().st_mtime:
-        return None
-    compiler = shutil.which("g++")
-    if compiler is None or shutil.which("pkg-config") is None:
-        return "g++ or pkg-config not found"
-    flags = subprocess.run(["pkg-config", "--cflags", "--libs", *PCL_PKG_CONFIG], capture_output=True, text=True)
-    if flags.returncode != 0:
-        return "PCL not found by pkg-config (install it with: apt-get install -y libpcl-dev)"
-    HARNESS_BIN.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [compiler, "-O2", "-std=c++17", "-o", str(HARNESS_BIN), str(HARNESS_SRC), *flags.stdout.split()]
-    print("building PCL harness:", " ".join(cmd))
-    built = subprocess.run(cmd, capture_output=True, text=True)
-    if built.returncode != 0:
-        return f"building the harness failed:\n{built.stderr[-2000:]}"
-    return None
-
-
 def run_pcl(points: np.ndarray, runs: int, roi: tuple[int, int, int, int] | None) -> tuple[np.ndarray, list[float]]:
     """PCL normals (H, W, 3) float32 for ``points`` and the harness's compute times in ms."""
     with tempfile.TemporaryDirectory() as tmp:
@@ -206,7 +188,7 @@ def main() -> None:
     ours_full = estimate_normals(points, FACTOR, SMOOTHING)
     ours_roi = estimate_normals(points, FACTOR, SMOOTHING, roi=roi)
     roi_same = np.array_equal(ours_roi[roi_region], ours_full[roi_region], equal_nan=True)
-    skip = build_harness()
+    skip = build_harness(HARNESS_SRC, HARNESS_BIN, PCL_PKG_CONFIG)
     if skip is not None:
         print(f"PCL comparison skipped: {skip}")
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import shutil
 import subprocess
 import sys
 import tempfile
@@ -42,6 +41,8 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from pcl_harness import build_harness  # noqa: E402  (benchmarks/, the script's own folder)
 
 from service.camera import Intrinsics, back_project  # noqa: E402
 from service.segmentation import SegmenterParams, segment_frame  # noqa: E402
@@ -121,25 +122,6 @@ def time_ours(frame: Frame, params: SegmenterParams, runs: int) -> tuple[float, 
     return float(np.median(totals)), float(np.median(cpu)), {k: float(np.median(v)) for k, v in stages.items()}
 
 
-def build_harness() -> str | None:
-    """Build the PCL harness if needed; returns None when ready, else why PCL is skipped."""
-    if HARNESS_BIN.exists() and HARNESS_BIN.stat().st_mtime >= HARNESS_SRC.stat().st_mtime:
-        return None
-    compiler = shutil.which("g++")
-    if compiler is None or shutil.which("pkg-config") is None:
-        return "g++ or pkg-config not found"
-    flags = subprocess.run(["pkg-config", "--cflags", "--libs", *PCL_PKG_CONFIG], capture_output=True, text=True)
-    if flags.returncode != 0:
-        return "PCL not found by pkg-config (install it with: apt-get install -y libpcl-dev)"
-    HARNESS_BIN.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [compiler, "-O2", "-std=c++17", "-o", str(HARNESS_BIN), str(HARNESS_SRC), *flags.stdout.split()]
-    print("building PCL harness:", " ".join(cmd))
-    built = subprocess.run(cmd, capture_output=True, text=True)
-    if built.returncode != 0:
-        return f"building the harness failed:\n{built.stderr[-2000:]}"
-    return None
-
-
 def run_pcl(frame: Frame, runs: int, min_object: int) -> tuple[np.ndarray, np.ndarray, float, float]:
     """PCL object ids and LCCP segment ids (H, W) int32, and the median wall and CPU ms of objects + parts."""
     z = np.where(frame.depth_m > 0, frame.depth_m, np.float32(np.nan))
@@ -185,7 +167,7 @@ def main() -> None:
 
     frames = real_frames()
     renders = rendered_frames(args.renders) if args.renders else []
-    skip = "--no-pcl" if args.no_pcl else build_harness()
+    skip = "--no-pcl" if args.no_pcl else build_harness(HARNESS_SRC, HARNESS_BIN, PCL_PKG_CONFIG)
     if skip is not None:
         print(f"PCL comparison skipped: {skip}")
     print(f"{len(frames)} real frames from {REAL_DIR}, {len(renders)} rendered scenes; load average {os.getloadavg()}")
