@@ -290,6 +290,12 @@ def evaluate(
     symmetry: bool = typer.Option(
         True, "--symmetry/--no-symmetry", help="Also score rotation symmetry-aware (orders cached in DATA)."
     ),
+    mask_source: str = typer.Option(
+        "truth",
+        "--mask-source",
+        help="Rows of --data made with --segmenter-masks: truth (corrupted-truth masks, the usual protocol) | "
+        "segmenter (the service's own segmentation) | all.",
+    ),
     segmentation: str = typer.Option(
         "given",
         "--segmentation",
@@ -309,7 +315,9 @@ def evaluate(
     if frames is not None and not frames.is_dir():
         _fail(f"not a folder of frames: {frames}")
     if data is not None:
-        r = evaluation.evaluate_split(model, data, split, out, threads=threads, symmetry=symmetry)
+        r = evaluation.evaluate_split(
+            model, data, split, out, threads=threads, symmetry=symmetry, mask_source=mask_source
+        )
         keys = ("full_part", "reduced_part", "full_part_served", "reduced_part_served", "object_class_vote")
         line = f"{split}: " + ", ".join(f"{k} {r[k]['accuracy']:.3f}" for k in keys if k in r)
         if "rotation" in r:

@@ -38,7 +38,9 @@ from service.fusion import angular_error, fuse_rotation, part_weights, vote_obje
 from service.labels import CLASSES, Taxonomy, part_classes, taxonomy
 from service.model import PartModel
 from service.pipeline import MIN_PIXELS, Perceiver
-from training.part_dataset import UNKNOWN_CLASS, PartsDataset
+from training.data_engine import load_split
+from training.part_dataset import UNKNOWN_CLASS, PartsDataset, select_rows
+from training.segmenter_masks import MASK_FROM_SEGMENTER, MASK_FROM_TRUTH
 from training.symmetry import CONTINUOUS, dataset_orders, symmetric_error
 
 #: Edges of the visible-fraction bins of :func:`room_metrics` (share of the object in view).
@@ -262,6 +264,20 @@ def _symmetric_rotation(
     }
 
 
+#: ``row_mask_source`` of each ``mask_source`` choice (None: every row).
+MASK_SOURCES = {"truth": MASK_FROM_TRUTH, "segmenter": MASK_FROM_SEGMENTER, "all": None}
+
+
+def select_mask_source(arrays: dict[str, np.ndarray], mask_source: str) -> dict[str, np.ndarray]:
+    """The rows of ``arrays`` whose masks came from ``mask_source`` (:data:`MASK_SOURCES`); data without the
+    field hold corrupted-truth rows only."""
+    if mask_source not in MASK_SOURCES:
+        raise ValueError(f"mask_source must be one of {list(MASK_SOURCES)}, got {mask_source!r}")
+    wanted = MASK_SOURCES[mask_source]
+    source = arrays.get("row_mask_source", np.full(len(arrays["scene_class"]), MASK_FROM_TRUTH))
+    return arrays if wanted is None else select_rows(arrays, source == wanted)
+
+
 def evaluate_split(
     model_path: str | Path,
     data_dir: str | Path,
@@ -270,16 +286,20 @@ def evaluate_split(
     batch_size: int = 512,
     threads: int = 0,
     symmetry: bool = True,
+    mask_source: str = "truth",
 ) -> dict[str, Any]:
     """Evaluate ``model_path`` on every part of ``split``; write the report into ``out_dir`` if given.
 
     ``symmetry``: also score rotation symmetry-aware (the instances' orders are measured on their meshes
-    once and cached in ``DIR/symmetry.json``, see ``training.symmetry.dataset_orders``).
+    once and cached in ``DIR/symmetry.json``, see ``training.symmetry.dataset_orders``). ``mask_source``:
+    which rows of data made with ``--segmenter-masks``: ``truth`` (the corrupted-truth masks, the protocol of
+    data without segmenter rows), ``segmenter`` (the service's own segmentation) or ``all``.
     """
     model = PartModel(model_path, intra_op_threads=threads)
     meta = model.metadata
     bins = int(meta.rotation.get("bins", 36))
-    ds = PartsDataset.from_dir(data_dir, split, meta.channels, mean=meta.mean, scale=meta.scale, rotation_bins=bins)
+    arrays = select_mask_source(load_split(Path(data_dir), split), mask_source)
+    ds = PartsDataset(arrays, meta.channels, mean=meta.mean, scale=meta.scale, rotation_bins=bins)
     if len(ds) == 0:
         raise ValueError(f"{data_dir}: split {split!r} has no parts")
     t0 = time.perf_counter()
