@@ -9,7 +9,9 @@ is the per-pixel part truth, the whole object one instance). Each frame is sent 
 
 Figures (objects match at IoU >= 0.5 over pixels, each truth object to at most one prediction):
 - objects found: recall over truth objects with at least ``min_pixels`` visible pixels (the segmenter
-  keeps no smaller object), also over those at least half visible; precision over predicted objects;
+  keeps no smaller object), also over those at least half visible; precision over predicted objects, and
+  over those answered one of the 8 classes (what a robot would act on; fragments of floor, walls or
+  clutter answered ``unknown`` are not false alarms);
 - class of found objects (``unknown`` included when the model knows it), and of the 8 classes alone;
 - per-pixel full part over the truth pixels of objects of the 8 classes (a pixel is right when the part
   label of the predicted segment covering it is its truth part; uncovered pixels are wrong);
@@ -54,6 +56,8 @@ class MaskFreeScores:
     found_half_visible: int = 0
     predicted: int = 0
     matched: int = 0
+    predicted_named: int = 0  # predicted objects answered one of the 8 classes
+    matched_named: int = 0  # ... of those, the ones on a truth object
     class_right: int = 0
     class_right_known: int = 0
     found_known: int = 0
@@ -73,6 +77,7 @@ class MaskFreeScores:
             "recall": share(self.found, self.truth),
             "recall_half_visible": share(self.found_half_visible, self.truth_half_visible),
             "precision": share(self.matched, self.predicted),
+            "precision_named": share(self.matched_named, self.predicted_named),
             "class_of_found": share(self.class_right, self.found),
             "class_of_found_8_classes": share(self.class_right_known, self.found_known),
             "unknown_answered_unknown": share(self.unknown_answered, self.unknown_truth_found),
@@ -103,6 +108,10 @@ def _read_truth(files: FrameFiles) -> _Truth | None:
         lut[int(sid)] = FULL_PARTS.index(label) + 1
     obj = {"class": truth["class"], "rotation": truth.get("rotation"), "visible_fraction": 1.0}
     return _Truth((segments > 0).astype(np.int64), lut[segments], {1: obj})
+
+
+def _said(obj) -> str | None:
+    return obj.object_class.label if obj.object_class else None
 
 
 def _iou(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
@@ -150,7 +159,7 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
         scores.found += 1
         scores.found_half_visible += half
         obj = answer.objects[best - 1]
-        said = obj.object_class.label if obj.object_class else None
+        said = _said(obj)
         scores.class_right += said == info["class"]
         if info["class"] == UNKNOWN:
             scores.unknown_truth_found += 1
@@ -161,6 +170,9 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
             if obj.rotation is not None and info.get("rotation") is not None:
                 scores.rotation_errors.append(float(angular_error(obj.rotation.degrees, info["rotation"])))
     scores.matched += len(taken)
+    named = {k for k, obj in enumerate(answer.objects, start=1) if _said(obj) not in (None, UNKNOWN)}
+    scores.predicted_named += len(named)
+    scores.matched_named += len(named & taken)
     known = (truth.parts > 0) & (truth.parts <= len(FULL_PARTS))
     scores.part_pixels += int(known.sum())
     scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
@@ -181,6 +193,7 @@ def format_summary(name: str, summary: dict[str, float]) -> str:
         ("objects found (IoU >= 0.5), recall", summary["recall"]),
         ("... of objects at least half visible", summary["recall_half_visible"]),
         ("predicted objects matching a truth object (precision)", summary["precision"]),
+        ("... of those answered one of the 8 classes", summary["precision_named"]),
         ("class of found objects", summary["class_of_found"]),
         ("class of found objects of the 8 classes", summary["class_of_found_8_classes"]),
         ("found unknown objects answered unknown", summary["unknown_answered_unknown"]),

@@ -1,0 +1,30 @@
+"""``part-train evaluate --segmentation auto``: room frames and clean-segment single frames sent without masks,
+scored against their per-pixel truth."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from training import data_engine
+from training.segmentation_eval import evaluate_mask_free, format_summary
+
+ROOM = data_engine.Settings(
+    seed=2, counts={"train": 0, "val": 0, "test": 3}, shard_size=3, scenes_kind="room", instances_per_kind=10
+)
+SINGLE = data_engine.Settings(seed=3, counts={"train": 0, "val": 0, "test": 3}, classes=("chair", "vase"), shard_size=3)
+
+
+@pytest.mark.parametrize("settings", [ROOM, SINGLE], ids=["room", "single"])
+def test_frames_without_masks_are_scored_against_their_truth(tmp_path, tiny_model_path, settings):
+    if settings is SINGLE:
+        settings = dataclasses.replace(settings, segmenter=data_engine.SegmenterConfig.clean(mask_invalid_depth=True))
+    data_engine.generate(tmp_path, settings, workers=1, frames=True, progress=False)
+    summary = evaluate_mask_free(tiny_model_path, tmp_path / "frames")
+    assert summary["objects"] >= 3  # every scene has at least one object of pixels enough to be found
+    for key in ("recall", "precision", "part_pixels"):
+        assert 0.0 <= summary[key] <= 1.0
+    assert summary["recall"] > 0  # the segmenter finds some of them
+    assert summary["segment_ms_median"] > 0
+    assert "objects found" in format_summary("x", summary)
