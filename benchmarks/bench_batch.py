@@ -17,8 +17,6 @@ import argparse
 import asyncio
 import json
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,8 +28,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from service.api.local_server import start_server  # noqa: E402
 from service.batch import HttpBackend, OfflineBackend, read_records, run_batch  # noqa: E402
-from service.client import PerceptionClient  # noqa: E402
 from service.frame_folders import list_frames  # noqa: E402
 
 SAMPLE_FRAMES = REPO.parent / "shared" / "data" / "sample-frames"
@@ -55,23 +53,6 @@ def make_frames(folder: Path, count: int, seed: int = 0) -> Path:
             if (SAMPLE_FRAMES / f"{src.name}{suffix}").is_file():
                 shutil.copy(SAMPLE_FRAMES / f"{src.name}{suffix}", folder / f"{name}{suffix}")
     return folder
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_service(model: Path, workers: int, threads: int) -> tuple[subprocess.Popen, str]:
-    port = free_port()
-    command = [sys.executable, "-m", "service.api.cli", "--model", str(model), "--port", str(port)]
-    command += ["--workers", str(workers), "--threads", str(threads), "--log-level", "warning"]
-    process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.DEVNULL)
-    url = f"http://127.0.0.1:{port}"
-    with PerceptionClient(url) as client:
-        client.wait_until_ready(timeout_s=120)
-    return process, url
 
 
 def run(frames, out: Path, backend, concurrency: int) -> tuple[float, int, int]:
@@ -124,9 +105,10 @@ def main() -> None:
             model = build_tiny_model(tmp / "tiny.onnx")
         (tmp / "frames").mkdir()
         frames = list_frames(make_frames(tmp / "frames", args.frames))
-        process, url = start_service(model, args.workers, args.threads)
+        flags = ("--workers", str(args.workers), "--threads", str(args.threads), "--log-level", "warning")
         rows = []
-        try:
+        with start_server(model, *flags, timeout_s=120) as server:
+            url = server.url
             run(frames[:8], tmp / "warmup.jsonl", HttpBackend([url]), 4)
             for concurrency in (int(c) for c in args.concurrency.split(",")):
                 out = tmp / f"http-{concurrency}.jsonl"
@@ -134,9 +116,6 @@ def main() -> None:
                 totals = [r["timings_ms"].get("total", np.nan) for r in read_records(out) if "error" not in r]
                 server_ms = float(np.mean(totals)) if totals else float("nan")
                 rows.append((f"http c={concurrency}", fps, ok, failed, server_ms))
-        finally:
-            process.terminate()
-            process.wait(timeout=60)
         if args.offline:
             fps, ok, failed = run(frames, tmp / "offline.jsonl", OfflineBackend(model), 1)
             rows.append(("offline c=1", fps, ok, failed, float("nan")))

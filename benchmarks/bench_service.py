@@ -33,7 +33,6 @@ import io
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -47,6 +46,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from service.api.local_server import start_server  # noqa: E402
 from service.camera import Intrinsics  # noqa: E402
 from service.imaging import MAX_PIXELS, decode_depth, decode_intensity  # noqa: E402
 from service.model import PartModel  # noqa: E402
@@ -145,37 +145,6 @@ def cpu_ticks() -> tuple[int, int]:
     return fields[7], sum(fields[:8])
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def start_server(model: Path, port: int, extra: list[str]) -> subprocess.Popen:
-    cmd = [
-        sys.executable,
-        "-m",
-        "service.api.cli",
-        "--port",
-        str(port),
-        "--model",
-        str(model),
-        "--log-level",
-        "warning",
-        *extra,
-    ]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        try:
-            if httpx.get(f"http://127.0.0.1:{port}/v1/health/ready", timeout=1).status_code == 200:
-                return proc
-        except httpx.TransportError:
-            time.sleep(0.1)
-    proc.kill()
-    raise RuntimeError("server did not become ready")
-
-
 def _payload(files: dict[str, bytes]) -> dict:
     """httpx ``files=`` of the request: the images as PNG (or .npy) file parts, ``options`` (JSON bytes) a plain
     field."""
@@ -202,10 +171,8 @@ def compare_encodings(model: Path, encodings: list[str], per_level: int, client:
     """p50 at concurrency 1 and frames/s at concurrency 8 for each body encoding, on one server."""
     arrays = frame_arrays()
     bodies = {"png": encode(arrays), "npy": encode_npy(arrays)}
-    port = free_port()
-    proc = start_server(model, port, [])
-    try:
-        url = f"http://127.0.0.1:{port}"
+    with start_server(model, "--log-level", "warning") as server:
+        proc, url = server.process, server.url
         print(
             f"\n{'encoding':>8} {'body KB':>8} {'c=1 p50 ms':>11} {'c=1 p99 ms':>11} {'c=8 frames/s':>13} "
             f"{'server ms':>10} {'steal c=1':>10} {'steal c=8':>10}"
@@ -218,9 +185,6 @@ def compare_encodings(model: Path, encodings: list[str], per_level: int, client:
                 f"{encoding:>8} {kb:>8.0f} {r[1]['p50']:>11.2f} {r[1]['p99']:>11.2f} {r[8]['fps']:>13.1f} "
                 f"{r[8]['server_cpu_ms']:>10.1f} {r[1]['steal']:>10.0%} {r[8]['steal']:>10.0%}"
             )
-    finally:
-        proc.terminate()
-        proc.wait(30)
 
 
 def raw_request(url: str, files: dict[str, bytes]) -> bytes:
@@ -431,10 +395,8 @@ def main() -> None:
     if not args.no_compare:
         configs.append(("batching off (--max-batch 4)", [*args.server_args.split(), "--max-batch", "4"]))
     for label, extra in configs:
-        port = free_port()
-        proc = start_server(model, port, extra)
-        url = f"http://127.0.0.1:{port}"
-        try:
+        with start_server(model, "--log-level", "warning", *extra) as server:
+            proc, url = server.process, server.url
             results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
             header = ("conc", "n", "err", "503", "p50 ms", "p95 ms", "p99 ms", "goodput", "p50/onnx")
@@ -466,9 +428,6 @@ def main() -> None:
                     f"(growth {samples[-1] - settle:+.1f} MB), peak {rss_mb(proc.pid, 'VmHWM'):.0f} MB; "
                     f"steal {soak['steal']:.0%}"
                 )
-        finally:
-            proc.terminate()
-            proc.wait(30)
 
 
 if __name__ == "__main__":

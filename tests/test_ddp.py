@@ -8,11 +8,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-import torch
-
 from tests.test_train import write_synthetic_shards
 from training.export import load_checkpoint
-from training.train import weights_sha256
+from training.train import read_checkpoint, weights_sha256
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -36,7 +34,7 @@ def test_two_processes_end_with_identical_weights(tmp_path):
     assert set(done) == {0, 1} and all(s["world_size"] == 2 for s in done.values())
     assert done[0]["weights_sha256"] == done[1]["weights_sha256"]
     # only rank 0 wrote, and what it wrote is the weights both ranks ended with
-    state = torch.load(out / "ckpt.pt", weights_only=False)
+    state = read_checkpoint(out / "ckpt.pt")
     net, _ = load_checkpoint(out / "ckpt.pt", weights="model")
     assert weights_sha256(net) == done[0]["weights_sha256"]
     assert state["epoch"] == 1 and len((out / "log.jsonl").read_text().splitlines()) == 1
