@@ -268,30 +268,27 @@ def test_offline_backend_matches_the_pipeline(tiny_model_path):
 
 @pytest.fixture(scope="module")
 def served_url(tiny_model_path):
-    """The URL of ``part-serve`` (``python -m service.api.cli``) serving the fixture model on a free port."""
-    import socket
-    import subprocess
-    import sys
+    """The URL of ``part-serve`` serving the fixture model on a free port."""
+    from service.api.local_server import start_server
 
-    from service.client import PerceptionClient, ServiceUnavailable
+    with start_server(tiny_model_path, "--log-level", "warning") as server:
+        yield server.url
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    command = [sys.executable, "-m", "service.api.cli", "--model", str(tiny_model_path), "--port", str(port)]
-    process = subprocess.Popen([*command, "--log-level", "warning"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        with PerceptionClient(url) as client:
-            try:
-                client.wait_until_ready(timeout_s=60)
-            except ServiceUnavailable:
-                process.kill()
-                pytest.fail(f"part-serve did not start: {process.communicate()[1].decode()[-2000:]}")
-        yield url
-    finally:
-        process.terminate()
-        process.wait(timeout=30)
+
+def test_frames_without_masks_are_sent_mask_free_and_drawn_with_the_services_segmentation(tmp_path, served_url):
+    from tests.conftest import SHARED
+
+    real = SHARED / "data" / "real"
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    for suffix in (".rgb.png", ".depth.png", ".json"):
+        shutil.copy(real / f"mosd-learn40{suffix}", folder / f"mosd-learn40{suffix}")
+    summary = _run(folder, tmp_path / "out.jsonl", HttpBackend([served_url]), visualize=tmp_path / "overlays")
+    assert summary.ok == 1
+    record = read_results(tmp_path / "out.jsonl")["mosd-learn40"]
+    assert record["segmentation"]["encoding"] == "png16" and record["objects"]
+    assert all(len(o["bbox"]) == 4 for o in record["objects"])
+    assert (tmp_path / "overlays" / "mosd-learn40.png").is_file()
 
 
 def test_sync_client_against_part_serve(served_url):
