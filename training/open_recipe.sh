@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# The open-taxonomy model (answers `unknown`, trained on the service's own segmentation too): the closed
+# model of training/recipe.sh fine-tuned on single-object and room scenes with segmenter masks.
+#
+#   training/open_recipe.sh          # defaults below: how the shipped 1.3.0 was made (see models/README.md)
+#
+# Steps: generate SINGLE single-object and ROOM room scenes, both with `--segmenter-masks` (rows made by
+# service.segmentation beside the corrupted-truth ones); fine-tune FROM (an exported closed model; its
+# heads grow to the open taxonomy, training.warm_start) for at most TRAIN_MIN minutes, leaving out objects
+# under 15% visible; export; evaluate on both test splits, the service's own segmentation (mask-free) and
+# the real frames. Measured 2026-12-15 on the 2-core machine with other jobs running: generation 30 min,
+# training 48 min. Steps are skipped when their output exists.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+PY=${PY:-$( [ -x .venv/bin/python ] && echo .venv/bin/python || echo python3 )}
+SINGLE_DATA=${SINGLE_DATA:-data/final-single2}
+ROOM_DATA=${ROOM_DATA:-data/final-room}
+SINGLE=${SINGLE:-6000}
+ROOM=${ROOM:-3000}
+FROM=${FROM:-models/part-perception.onnx}
+RUN=${RUN:-runs/part-net-1.3}
+MODEL=${MODEL:-$RUN/part-perception.onnx}
+VERSION=${VERSION:-1.3.0}
+TRAIN_MIN=${TRAIN_MIN:-48}
+LR=${LR:-3e-4}
+SEED=${SEED:-0}
+
+step() { printf '\n== %s (%s)\n' "$1" "$(date +%H:%M:%S)"; }
+
+step "generate $SINGLE single-object scenes into $SINGLE_DATA and $ROOM room scenes into $ROOM_DATA"
+[ -f "$SINGLE_DATA/manifest.json" ] || "$PY" -m training.cli generate --out "$SINGLE_DATA" --seed "$SEED" \
+    --scenes "$SINGLE" --test-scenes 200 --workers 2 --segmenter-masks --no-progress
+[ -f "$ROOM_DATA/manifest.json" ] || "$PY" -m training.cli generate --out "$ROOM_DATA" --seed "$SEED" \
+    --scenes-kind room --scenes "$ROOM" --test-scenes 300 --workers 2 --segmenter-masks --no-progress
+
+step "fine-tune $FROM into $RUN (at most $TRAIN_MIN min)"
+[ -f "$RUN/ckpt.pt" ] || "$PY" -m training.cli train --data "$SINGLE_DATA" --room-data "$ROOM_DATA" \
+    --init-from "$FROM" --out "$RUN" --lr "$LR" --epochs 40 --time-limit-min "$TRAIN_MIN" \
+    --min-visible-fraction 0.15 --jitter-shift 4 --jitter-zoom 0.1 --rotation-sigma 5 --threads 2 --seed "$SEED"
+
+step "export $MODEL"
+"$PY" -m training.cli export --checkpoint "$RUN/ckpt.pt" --out "$MODEL" --version "$VERSION" --weights best_model
+
+step "evaluate: room test split (given masks), single-object test split, mask-free, real frames"
+"$PY" -m training.cli evaluate --model "$MODEL" --data "$ROOM_DATA" --split test --out "$RUN/eval-room"
+"$PY" -m training.cli evaluate --model "$MODEL" --data "$SINGLE_DATA" --split test --out "$RUN/eval-single"
+"$PY" -m training.cli evaluate --model "$MODEL" --data "$ROOM_DATA" --split test --mask-source segmenter \
+    --out "$RUN/eval-room-segmenter"
+"$PY" -m training.cli evaluate-real --model "$MODEL" --out "$RUN/eval-real"
+
+step "done: $MODEL; reports in $RUN/eval*/"
