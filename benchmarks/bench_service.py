@@ -240,11 +240,14 @@ async def load(
     on_tick=None,
     client: str = "raw",
     pid: int | None = None,
+    honour_retry_after: bool = False,
 ) -> dict:
     """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds) with the
     ``raw`` or the ``httpx`` load generator. Latencies are of answered (200) requests; ``refused`` counts 503s
     (``refused_with_retry_after`` those with the header); ``goodput`` is 200s a second; with the server's
-    ``pid``, ``peak_rss`` is its largest RSS (MB) during the level."""
+    ``pid``, ``peak_rss`` is its largest RSS (MB) during the level. ``honour_retry_after``: a refused worker
+    waits the ``Retry-After`` seconds before its next request, as the project's clients do (otherwise it
+    sends again at once, the worst case)."""
     latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0}
     peak = [0.0]
     payload, prebuilt = _payload(files), raw_request(url, files)
@@ -272,6 +275,8 @@ async def load(
                 elif status == 503:
                     counts["refused"] += 1
                     counts["retry_after"] += "retry-after" in headers
+                    if honour_retry_after and "retry-after" in headers:
+                        await asyncio.sleep(float(headers["retry-after"]))
                 else:
                     counts["errors"] += 1
             await connection.close()
@@ -329,7 +334,13 @@ def frame_files(prefix: Path) -> tuple[dict[str, bytes], dict]:
 
 
 def run_levels(
-    url: str, files: dict[str, bytes], levels: list[int], per_level: int, pid: int | None = None, client: str = "raw"
+    url: str,
+    files: dict[str, bytes],
+    levels: list[int],
+    per_level: int,
+    pid: int | None = None,
+    client: str = "raw",
+    honour_retry_after: bool = False,
 ) -> dict[int, dict]:
     """``load`` at each concurrency after a warm-up; with the server's ``pid``, also its CPU ms per frame and
     the load generator's (this process)."""
@@ -338,7 +349,18 @@ def run_levels(
     results = {}
     for c in levels:
         server0, client0 = (cpu_ms(pid) if pid else 0.0), time.process_time()
-        results[c] = asyncio.run(load(url, files, c, max(per_level, 10 * c), None, client=client, pid=pid))
+        results[c] = asyncio.run(
+            load(
+                url,
+                files,
+                c,
+                max(per_level, 10 * c),
+                None,
+                client=client,
+                pid=pid,
+                honour_retry_after=honour_retry_after,
+            )
+        )
         n = max(results[c]["ok"], 1)
         results[c]["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
         results[c]["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
@@ -354,6 +376,11 @@ def main() -> None:
     parser.add_argument("--server-args", default="", help="extra part-serve flags, e.g. '--max-delay-ms 2'")
     parser.add_argument("--no-compare", action="store_true", help="skip the run with cross-request batching off")
     parser.add_argument("--client", choices=["raw", "httpx"], default="raw", help="load generator (see above)")
+    parser.add_argument(
+        "--honour-retry-after",
+        action="store_true",
+        help="refused workers wait Retry-After before sending again (as the Python client and part-batch do)",
+    )
     parser.add_argument(
         "--frame",
         type=Path,
@@ -397,7 +424,7 @@ def main() -> None:
     for label, extra in configs:
         with start_server(model, "--log-level", "warning", *extra) as server:
             proc, url = server.process, server.url
-            results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client)
+            results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client, args.honour_retry_after)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
             header = ("conc", "n", "err", "503", "p50 ms", "p95 ms", "p99 ms", "goodput", "p50/onnx")
             header += ("server", "client", "steal", "RSS MB")

@@ -39,7 +39,9 @@ def test_shipped_model_is_self_describing():
     model = PartModel(SHIPPED)
     assert model.metadata.name == "part-perception"
     assert set(model.metadata.heads) == {"object_class", "full_part", "reduced_part", "rotation"}
-    assert len(model.metadata.data_hash) == 64
+    assert model.metadata.knows_unknown  # 1.3.0: the open taxonomy
+    assert all(len(h) == 64 for h in model.metadata.data_hash.split("+"))  # one sha256 per training folder
+    assert model.metadata.segmenter  # the parameters of the segmenter its training masks came from
 
 
 def test_held_out_instances_are_recognised_through_the_api(frames_dir):
@@ -60,6 +62,6 @@ def test_held_out_instances_are_recognised_through_the_api(frames_dir):
                 if part["status"] == "classified":
                     parts += 1
                     right_parts += part["label"] == truth["parts"][str(part["segment_id"])]
-    # On the test split the model votes 99.8% of objects and labels 91% of parts right.
+    # On the test split the model votes 99.5% of objects and labels 91% of parts right.
     assert right_class >= 7, f"{right_class}/8 objects right"
     assert parts >= 16 and right_parts / parts >= 0.7, f"{right_parts}/{parts} parts right"
