@@ -81,7 +81,7 @@ fi
 if [ -d "$COSEG/shapes" ]; then
     step "evaluate on frames of the real COSEG chairs"
     [ -d "$RUN/coseg-frames" ] || "$PY" -m training.cli generate --coseg "$COSEG" --out "$RUN/coseg-frames" \
-        --scenes 40 --seed "$SEED" --no-progress
+        --scenes 40 --seed "$SEED"
     "$PY" -m training.cli evaluate --model "$MODEL" --frames "$RUN/coseg-frames" --out "$RUN/eval-coseg"
 fi
 if [ -d "$SAMPLE_FRAMES" ]; then
