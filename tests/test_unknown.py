@@ -53,6 +53,18 @@ def open_model(datasets, tmp_path_factory) -> tuple[Path, Path]:
     return out / "ckpt.pt", model
 
 
+@pytest.fixture(scope="module")
+def closed_model(datasets, tmp_path_factory) -> Path:
+    """A model of the 8 classes with the default (shipped) architecture, as 1.2.0 is: one epoch on the
+    single-object folder, exported."""
+    single, _ = datasets
+    out = tmp_path_factory.mktemp("run-closed")
+    train(TrainConfig(data=str(single), out=str(out), epochs=1, taxonomy="closed", stat_samples=200, threads=1))
+    model = out / "closed.onnx"
+    export_onnx(out / "ckpt.pt", model, name="part-closed", version="0.0.1", export_command="part-train export x")
+    return model
+
+
 def test_open_taxonomy_appends_unknown_and_keeps_indices():
     assert labels.OPEN.classes[:8] == labels.CLASSES and labels.OPEN.classes[8] == labels.UNKNOWN
     assert labels.FULL_PARTS_OPEN[:28] == labels.FULL_PARTS and labels.FULL_PARTS_OPEN[28] == labels.UNKNOWN
@@ -92,10 +104,11 @@ def test_metadata_accepts_either_taxonomy_but_not_a_mix():
         mixed.validate()
 
 
-def test_shipped_model_still_loads_without_unknown():
-    model = PartModel(SHIPPED)
+def test_a_model_of_the_8_classes_still_loads_without_unknown(closed_model):
+    model = PartModel(closed_model)  # as 1.2.0, the model shipped before 1.3.0
     assert not model.metadata.knows_unknown and model.metadata.classes == list(labels.CLASSES)
     assert describe_model(model).knows_unknown is False
+    assert describe_model(PartModel(SHIPPED)).knows_unknown is True
 
 
 def test_joined_folders_and_visible_fraction_filter(datasets):
@@ -168,7 +181,7 @@ def test_open_model_trains_exports_and_answers_unknown(datasets, open_model):
                 assert part.label in labels.FULL_PARTS_OPEN
 
 
-def test_room_evaluation_scores_unknown(datasets, open_model, tmp_path):
+def test_room_evaluation_scores_unknown(datasets, open_model, closed_model, tmp_path):
     _, room = datasets
     _, model_path = open_model
     results = evaluate_split(model_path, room, "test", tmp_path, threads=1)
@@ -185,15 +198,15 @@ def test_room_evaluation_scores_unknown(datasets, open_model, tmp_path):
     assert results["rotation"]["parts"]["count"] == room_figures["parts_known"]
     assert "## Room scenes" in (tmp_path / "report.md").read_text()
     assert (tmp_path / "confusion_object_class_vote.png").is_file()
-    closed = evaluate_split(SHIPPED, room, "test", threads=1, symmetry=False)  # 1.2.0 never answers unknown
+    closed = evaluate_split(closed_model, room, "test", threads=1, symmetry=False)  # never answers unknown
     assert closed["room"]["unknown_answered_unknown"] in (0.0, None)
     assert closed["object_class_vote"]["confusion"]["labels"] == list(labels.CLASSES_OPEN)
 
 
-def test_warm_start_from_onnx_answers_as_the_source_before_training():
-    source = read_onnx_weights(SHIPPED)
+def test_warm_start_from_onnx_answers_as_the_source_before_training(closed_model):
+    source = read_onnx_weights(closed_model)
     x = torch.randn(16, len(source.metadata.channels), 96, 96, generator=torch.Generator().manual_seed(2))
-    reference = PartModel(SHIPPED).predict(x.numpy())
+    reference = PartModel(closed_model).predict(x.numpy())
     for knows_unknown in (False, True):
         net = PartNet(NetConfig(in_channels=len(source.metadata.channels), knows_unknown=knows_unknown)).eval()
         grown = warm_start(net, source)

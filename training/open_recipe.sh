@@ -2,6 +2,7 @@
 # The open-taxonomy model (answers `unknown`, trained on the service's own segmentation too): the closed
 # model of training/recipe.sh fine-tuned on single-object and room scenes with segmenter masks.
 #
+#   MODEL=runs/part-net/part-perception.onnx training/recipe.sh   # the closed model (1.2.0's recipe) first
 #   training/open_recipe.sh          # defaults below: how the shipped 1.3.0 was made (see models/README.md)
 #
 # Steps: generate SINGLE single-object and ROOM room scenes, both with `--segmenter-masks` (rows made by
@@ -18,7 +19,7 @@ SINGLE_DATA=${SINGLE_DATA:-data/final-single2}
 ROOM_DATA=${ROOM_DATA:-data/final-room}
 SINGLE=${SINGLE:-6000}
 ROOM=${ROOM:-3000}
-FROM=${FROM:-models/part-perception.onnx}
+FROM=${FROM:-runs/part-net/part-perception.onnx}
 RUN=${RUN:-runs/part-net-1.3}
 MODEL=${MODEL:-$RUN/part-perception.onnx}
 VERSION=${VERSION:-1.3.0}
@@ -27,6 +28,8 @@ LR=${LR:-3e-4}
 SEED=${SEED:-0}
 
 step() { printf '\n== %s (%s)\n' "$1" "$(date +%H:%M:%S)"; }
+
+[ -f "$FROM" ] || { echo "no closed model at $FROM: run MODEL=$FROM training/recipe.sh first" >&2; exit 1; }
 
 step "generate $SINGLE single-object scenes into $SINGLE_DATA and $ROOM room scenes into $ROOM_DATA"
 [ -f "$SINGLE_DATA/manifest.json" ] || "$PY" -m training.cli generate --out "$SINGLE_DATA" --seed "$SEED" \
