@@ -182,11 +182,12 @@ def perceive_dataset(sources: Sequence[FrameSource], model: str | Path, actors: 
 
     logging.getLogger("ray.data").setLevel(logging.WARNING)  # our own progress bar; Ray's status lines are noise
     items = [asdict(s) for s in sources]
-    dataset = ray.data.from_items(items, override_num_blocks=max(1, min(len(items), 8 * actors)))
+    blocks = max(1, min(len(items), 8 * actors))
+    dataset = ray.data.from_items(items, override_num_blocks=blocks)
     # Reading is I/O: it takes no CPU slot, so the actors may hold them all; a bounded pool of tasks, so Ray does
     # not start a worker process per block. Ray Data restarts a dead actor and reruns its batches by default
     # (max_restarts and max_task_retries -1).
-    dataset = dataset.map(_read_frame, num_cpus=0, compute=ray.data.TaskPoolStrategy(size=2 * actors))
+    dataset = dataset.map(_read_frame, num_cpus=0, compute=ray.data.TaskPoolStrategy(size=min(2 * actors, blocks)))
     dataset = dataset.map_batches(
         PerceiveActor,
         fn_constructor_args=(str(model),),
