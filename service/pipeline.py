@@ -318,13 +318,13 @@ class Perceiver:
             )
         top_k = 3 if top_k is None else top_k
 
-        segmented = frame.segments is None
+        segmented, z = frame.segments is None, None
         if segmented:
             t0 = time.perf_counter()
-            frame, objects = yield _Run(self.segment, (frame,))
+            frame, objects, z = yield _Run(self.segment, (frame,))
             timings["segment"] = (time.perf_counter() - t0) * 1000
         t0 = time.perf_counter()
-        prepared = yield _Run(self.preprocess, (frame, objects, segmented))
+        prepared = yield _Run(self.preprocess, (frame, objects, segmented, z))
         chunks = self.input_chunks(prepared)
         preprocess_ms = (time.perf_counter() - t0) * 1000
         model_ms = queue_ms = 0.0
@@ -357,23 +357,29 @@ class Perceiver:
 
     # -- segment (frames sent without a mask) ----------------------------------------------------
 
-    def segment(self, frame: Frame) -> tuple[Frame, list[list[int]]]:
+    def segment(self, frame: Frame) -> tuple[Frame, list[list[int]], np.ndarray]:
         """The frame with the segments the bottom-up segmenter finds (with the model's segmenter parameters),
-        and its objects. A depth image without any valid reading is a :class:`FieldError` naming ``depth``."""
+        its objects, and the depth in metres it segmented (for :meth:`preprocess`). A depth image without any
+        valid reading is a :class:`FieldError` naming ``depth``."""
         if frame.depth.ndim != 2:
             raise FieldError("depth", "must be a single-channel 2-D image")
         z = depth_to_metres(frame.depth, frame.depth_scale)
         found = segment_frame(z, frame.intrinsics, self.segmenter_params)
-        return replace(frame, segments=found.segments), found.objects
+        return replace(frame, segments=found.segments), found.objects, z
 
     # -- preprocess -------------------------------------------------------------------------------
 
     def preprocess(
-        self, frame: Frame, objects: Sequence[Sequence[int]] | None = None, segmented: bool = False
+        self,
+        frame: Frame,
+        objects: Sequence[Sequence[int]] | None = None,
+        segmented: bool = False,
+        z: np.ndarray | None = None,
     ) -> Prepared:
         """Validate the frame and plan its work from the object pixels alone (most of a frame is background):
         segment sizes, the bounds of :class:`Limits`, object grouping, crop boxes and boxes, centroids, which
-        parts are classified. ``segmented``: the segments are the pipeline's own, so none found is no error."""
+        parts are classified. ``segmented``: the segments are the pipeline's own, so none found is no error.
+        ``z``: the frame's depth in metres when the caller has it already (:meth:`segment`)."""
         t0 = time.perf_counter()
         _check_frame(frame)
         w = frame.segments.shape[1]
@@ -399,7 +405,8 @@ class Perceiver:
         if self.needs_depth:
             with_depth = np.bincount(ids_at[frame.depth.ravel()[where] > 0], minlength=len(counts))
 
-        z = depth_to_metres(frame.depth, frame.depth_scale)
+        if z is None:
+            z = depth_to_metres(frame.depth, frame.depth_scale)
         planned, row = [], 0
         for group in groups:
             member = np.zeros(len(counts), dtype=bool)
