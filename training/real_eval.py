@@ -27,7 +27,7 @@ from service.model import PartModel
 from service.options import parse_options
 from service.pipeline import EncodedFrame, Perceiver
 from service.results import PerceptionResponse
-from service.segmentation.scoring import ObjectScores, object_ids, score_objects
+from service.segmentation.scoring import ObjectScores, iou_by_id, object_ids, score_objects
 
 #: IoU over pixels at which a predicted object is the truth object.
 MATCH_IOU = 0.5
@@ -76,14 +76,11 @@ def evaluate_mosd(perceiver: Perceiver, folder: str | Path) -> dict[str, Any]:
         segments = answer.segmentation.to_array()
         predicted = object_ids(segments, [o.segment_ids for o in answer.objects])
         scores = scores + score_objects(predicted, objects)
+        iou = iou_by_id(predicted, objects)
         for k, obj in enumerate(answer.objects, start=1):
-            region = predicted == k
-            for i in ids:
-                inter = int((region & (objects == i)).sum())
-                union = int((region | (objects == i)).sum())
-                if union and inter / union >= MATCH_IOU:
-                    found_total += 1
-                    found_unknown += _label(obj) == UNKNOWN
+            matches = int((iou[k, ids] >= MATCH_IOU).sum()) if ids else 0
+            found_total += matches
+            found_unknown += matches * (_label(obj) == UNKNOWN)
     return {
         "given_objects": given_total,
         "given_answered_unknown": given_unknown / given_total if given_total else float("nan"),
@@ -115,13 +112,11 @@ def evaluate_chairs(perceiver: Perceiver, folder: str | Path) -> list[dict[str, 
         right = sum(p.label == truth["parts"].get(str(p.segment_id)) for p in parts)
         free = _send(perceiver, files, None)
         predicted = object_ids(free.segmentation.to_array(), [o.segment_ids for o in free.objects])
-        chair = labelled > 0
+        with_chair = iou_by_id(predicted, (labelled > 0).astype(np.int64))[1:, 1]  # per predicted object
         best_iou, best = 0.0, None
-        for k, obj in enumerate(free.objects, start=1):
-            region = predicted == k
-            iou = (region & chair).sum() / max((region | chair).sum(), 1)
-            if iou > best_iou:
-                best_iou, best = float(iou), obj
+        if with_chair.size and with_chair.max() > 0:
+            k = int(with_chair.argmax())
+            best_iou, best = float(with_chair[k]), free.objects[k]
         rows.append(
             {
                 "frame": files.name,

@@ -34,6 +34,7 @@ from service.labels import FULL_PARTS, UNKNOWN
 from service.model import PartModel
 from service.options import parse_options
 from service.pipeline import EncodedFrame, Perceiver
+from service.segmentation.scoring import iou_by_id
 
 #: IoU over pixels at which a predicted object is the truth object.
 MATCH_IOU = 0.5
@@ -114,14 +115,6 @@ def _said(obj) -> str | None:
     return obj.object_class.label if obj.object_class else None
 
 
-def _iou(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """(P + 1, T + 1) IoU of predicted region ids against truth ids (index 0 = none)."""
-    p, t = int(predicted.max()) + 1, int(truth.max()) + 1
-    both = np.bincount(predicted.ravel() * t + truth.ravel(), minlength=p * t).reshape(p, t)
-    area_p, area_t = both.sum(1, keepdims=True), both.sum(0, keepdims=True)
-    return both / np.maximum(area_p + area_t - both, 1)
-
-
 def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores, min_pixels: int = 300) -> None:
     """Perceive one frame mask-free and add its counts to ``scores``."""
     truth = _read_truth(files)
@@ -141,7 +134,7 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
             if part.label is not None:
                 part_label[part.segment_id] = names.index(part.label) + 1  # the model's list extends FULL_PARTS
     predicted = region[segments]
-    iou = _iou(predicted, truth.instances)
+    iou = iou_by_id(predicted, truth.instances)
     sizes = np.bincount(truth.instances.ravel(), minlength=iou.shape[1])
     taken: set[int] = set()
     scores.predicted += len(answer.objects)

@@ -80,6 +80,15 @@ class ObjectScores:
         )
 
 
+def iou_by_id(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(P + 1, T + 1) IoU over pixels of every predicted region id against every truth id, indexed by the ids
+    themselves (row / column 0 = none). For small non-negative ids, e.g. object indices (:func:`object_ids`)."""
+    p, t = int(predicted.max(initial=0)) + 1, int(truth.max(initial=0)) + 1
+    both = np.bincount(predicted.ravel() * t + truth.ravel(), minlength=p * t).reshape(p, t)
+    area_p, area_t = both.sum(1, keepdims=True), both.sum(0, keepdims=True)
+    return both / np.maximum(area_p + area_t - both, 1)
+
+
 def object_ids(segments: np.ndarray, objects: list[list[int]]) -> np.ndarray:
     """(H, W) int32 object index 1..len(objects) per pixel from a segment image and each object's segment ids."""
     lut = np.zeros(int(segments.max(initial=0)) + 1, dtype=np.int32)
