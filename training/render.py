@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -132,6 +133,36 @@ def _occluded(bvh: rtcore_scene.EmbreeScene, offset: np.ndarray, origins: np.nda
     dirs = np.ascontiguousarray(np.broadcast_to(direction.astype(np.float32), origins.shape))
     hit = bvh.run((origins - offset).astype(np.float32), dirs, query="OCCLUDED")
     return np.asarray(hit) != -1
+
+
+def _shade_hits(
+    cam: np.ndarray,
+    vv: np.ndarray,
+    uu: np.ndarray,
+    d: np.ndarray,
+    f: np.ndarray,
+    face_normals: np.ndarray,
+    face_origins: np.ndarray,
+    t_behind: np.ndarray,
+    light: np.ndarray,
+    occluded: Callable[[np.ndarray, np.ndarray], np.ndarray],
+) -> tuple[np.ndarray, ...]:
+    """The hits of rays ``d`` (pixels ``vv``, ``uu``) on faces ``f`` that lie in front of the camera and of the
+    background distance ``t_behind`` (per pixel, ray units), with their shading: returns ``(vv, uu, f, t_hit,
+    cos_inc, n_dot_l)``, the incidence cosine to the ray and the unshadowed light cosine (0 where
+    ``occluded(points, light)``: a ray from the surface towards the light is blocked)."""
+    n = face_normals[f]
+    n_dot_d = np.einsum("ij,ij->i", n, d)
+    t_hit = np.einsum("ij,ij->i", n, face_origins[f] - cam) / n_dot_d
+    keep = (t_hit > 0) & ~(t_hit > t_behind[vv, uu])
+    vv, uu, f, d, n, n_dot_d, t_hit = (a[keep] for a in (vv, uu, f, d, n, n_dot_d, t_hit))
+    n = np.where((n_dot_d > 0)[:, None], -n, n)  # shading normals face the camera
+    cos_inc = np.abs(n_dot_d) / np.linalg.norm(d, axis=1)
+    n_dot_l = np.clip(n @ light, 0.0, None)
+    lit = n_dot_l > 0
+    points = cam + d[lit] * t_hit[lit, None] + n[lit] * _SHADOW_EPS
+    n_dot_l[np.flatnonzero(lit)[occluded(points, light)]] = 0.0
+    return vv, uu, f, t_hit, cos_inc, n_dot_l
 
 
 @dataclass
@@ -353,20 +384,12 @@ def render(target: RenderTarget | PartMeshLike, scene: Scene) -> RenderedFrame:
         vv, uu = np.nonzero(prim >= 0)
         f = prim[vv, uu]
         d = box_dirs.reshape(v1 - v0, u1 - u0, 3)[vv, uu]
-        n = target.face_normals[f]
-        n_dot_d = np.einsum("ij,ij->i", n, d)
-        t_hit = np.einsum("ij,ij->i", n, target.face_origins[f] - cam) / n_dot_d
-        vv, uu = vv + v0, uu + u0
-        keep = (t_hit > 0) & ~(t_hit > t_ground[vv, uu])
-        vv, uu, f, d, n, n_dot_d, t_hit = (a[keep] for a in (vv, uu, f, d, n, n_dot_d, t_hit))
-        n = np.where((n_dot_d > 0)[:, None], -n, n)  # shading normals face the camera
+        vv, uu, f, t_hit, cos, n_dot_l = _shade_hits(
+            cam, vv + v0, uu + u0, d, f, target.face_normals, target.face_origins, t_ground, light, target.occluded
+        )
         ground[vv, uu] = False
         depth_m[vv, uu] = t_hit
-        cos_inc[vv, uu] = np.abs(n_dot_d) / np.linalg.norm(d, axis=1)
-        n_dot_l = np.clip(n @ light, 0.0, None)
-        lit = n_dot_l > 0
-        points = cam + d[lit] * t_hit[lit, None] + n[lit] * _SHADOW_EPS
-        n_dot_l[np.flatnonzero(lit)[target.occluded(points, light)]] = 0.0
+        cos_inc[vv, uu] = cos
         part = np.asarray(target.part_mesh.face_parts, dtype=np.int64)[f]
         albedo = np.asarray(scene.part_albedo)[part]
         radiance[vv, uu] = albedo * (scene.ambient + scene.light_strength * n_dot_l)
@@ -574,20 +597,13 @@ def render_room(objects: list[Placed], view: RoomView) -> RoomFrame:
         d = np.stack([us[uu], vs[vv], np.ones(len(uu), np.float32)], axis=1).astype(np.float64) @ R.T
         prim = _first_hits(bvh, cam, cam, d)
         hit = prim >= 0
-        vv, uu, d, f = vv[hit], uu[hit], d[hit], prim[hit]
-        n = face_normal[f]
-        n_dot_d = np.einsum("ij,ij->i", n, d)
-        t_hit = np.einsum("ij,ij->i", n, face_origin[f] - cam) / n_dot_d
-        keep = (t_hit > 0) & ~(t_hit > t_bg[vv, uu])
-        vv, uu, d, f, n, n_dot_d, t_hit = (a[keep] for a in (vv, uu, d, f, n, n_dot_d, t_hit))
-        n = np.where((n_dot_d > 0)[:, None], -n, n)  # shading normals face the camera
+        vv, uu, f, t_hit, cos, n_dot_l = _shade_hits(
+            cam, vv[hit], uu[hit], d[hit], prim[hit], face_normal, face_origin, t_bg, light,
+            functools.partial(_occluded, bvh, cam),
+        )  # fmt: skip
         background[vv, uu] = False
         depth_m[vv, uu] = t_hit
-        cos_inc[vv, uu] = np.abs(n_dot_d) / np.linalg.norm(d, axis=1)
-        n_dot_l = np.clip(n @ light, 0.0, None)
-        lit = n_dot_l > 0
-        points = cam + d[lit] * t_hit[lit, None] + n[lit] * _SHADOW_EPS
-        n_dot_l[np.flatnonzero(lit)[_occluded(bvh, cam, points, light)]] = 0.0
+        cos_inc[vv, uu] = cos
         radiance[vv, uu] = face_albedo[f] * (view.ambient + view.light_strength * n_dot_l)
         part_index[vv, uu] = face_part[f] + 1
         instance[vv, uu] = face_object[f]
