@@ -24,6 +24,41 @@ def tiny_model_path(tmp_path_factory) -> Path:
     return build_tiny_model(tmp_path_factory.mktemp("model") / "tiny.onnx")
 
 
+@pytest.fixture(scope="session")
+def served_url(tiny_model_path):
+    """The URL of one ``part-serve`` process serving the tiny model on a free port, for every test that needs
+    a real server (the page, the docs, the batch client)."""
+    from service.api.local_server import start_server
+
+    with start_server(tiny_model_path, "--threads", "1", "--log-level", "warning") as server:
+        yield server.url
+
+
+@pytest.fixture(scope="module")
+def browser():
+    """Debian's chromium through Playwright (the test skips when it is not installed). One per test module:
+    Playwright's sync API keeps an event loop running while it is open, which ``asyncio.run`` elsewhere refuses."""
+    from tests.browser import chromium
+
+    with chromium() as launched:
+        yield launched
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """A local Ray with 2 CPUs and a 100 MB object store for the tests of one module, shut down after it."""
+    import os
+
+    import ray
+
+    from service.ray_batch import init_ray
+
+    os.environ["RAY_DEDUP_LOGS"] = "0"
+    init_ray(num_cpus=2, object_store_mb=100)
+    yield
+    ray.shutdown()
+
+
 def load_sample_frame(name: str) -> tuple[Frame, dict]:
     """A frame of ``shared/data/sample-frames`` (rendered by an independent ray caster) and its truth."""
     rgb = cv2.imread(str(SAMPLE_FRAMES / f"{name}.rgb.png"), cv2.IMREAD_UNCHANGED)

@@ -266,15 +266,6 @@ def test_offline_backend_matches_the_pipeline(tiny_model_path):
 # --- a started part-serve process ---------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def served_url(tiny_model_path):
-    """The URL of ``part-serve`` serving the fixture model on a free port."""
-    from service.api.local_server import start_server
-
-    with start_server(tiny_model_path, "--log-level", "warning") as server:
-        yield server.url
-
-
 def test_frames_without_masks_are_sent_mask_free_and_drawn_with_the_services_segmentation(tmp_path, served_url):
     from tests.conftest import SHARED
 

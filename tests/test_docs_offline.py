@@ -8,9 +8,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.api.local_server import start_server
 from service.api.settings import Settings
-from tests.browser import chromium
 
 
 @pytest.mark.parametrize("path", ["/docs", "/redoc"])
@@ -27,25 +25,13 @@ def test_docs_reference_only_local_urls_that_answer(path):
     assert "/openapi.json" in urls
 
 
-@pytest.fixture(scope="module")
-def url(tiny_model_path):
-    with start_server(tiny_model_path, "--threads", "1") as server:
-        yield server.url
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as browser:
-        yield browser
-
-
 @pytest.mark.parametrize(("path", "rendered"), [("/docs", ".swagger-ui .info .title"), ("/redoc", ".api-info h1")])
-def test_docs_render_in_a_browser_without_network(browser, url, path, rendered):
+def test_docs_render_in_a_browser_without_network(browser, served_url, path, rendered):
     context = browser.new_context()
     outside: list[str] = []
 
     def route(r):
-        if r.request.url.startswith(url) or r.request.url.startswith("data:"):
+        if r.request.url.startswith(served_url) or r.request.url.startswith("data:"):
             r.continue_()
         else:
             outside.append(r.request.url)
@@ -53,7 +39,7 @@ def test_docs_render_in_a_browser_without_network(browser, url, path, rendered):
 
     context.route("**/*", route)  # the network beyond the service is cut off
     page = context.new_page()
-    page.goto(url + path)
+    page.goto(served_url + path)
     page.wait_for_selector(rendered, timeout=15_000)
     assert "Part perception" in page.text_content(rendered)
     # ReDoc's bundle links its "API docs by Redocly" logo to a CDN image; offline only that picture is missing

@@ -7,44 +7,33 @@ import json
 import httpx
 import pytest
 
-from service.api.local_server import start_server
-from tests.browser import chromium
 from tests.conftest import SAMPLE_FRAMES
 
 
-@pytest.fixture(scope="module")
-def url(tiny_model_path):
-    with start_server(tiny_model_path, "--threads", "1") as server:
-        yield server.url
-
-
-@pytest.fixture(scope="module")
-def browser():
-    with chromium() as browser:
-        yield browser
-
-
 @pytest.fixture
-def page(browser, url):
+def page(browser, served_url):
     context = browser.new_context(viewport={"width": 1280, "height": 900})
     page = context.new_page()
     outside: list[str] = []
-    page.on("request", lambda r: None if r.url.startswith(url) or r.url.startswith("data:") else outside.append(r.url))
-    page.goto(url + "/")
+    page.on(
+        "request",
+        lambda r: None if r.url.startswith(served_url) or r.url.startswith("data:") else outside.append(r.url),
+    )
+    page.goto(served_url + "/")
     yield page
     context.close()
     assert not outside, f"the page fetched from outside the service: {outside}"
 
 
-def test_page_and_its_files_are_served(url):
-    html = httpx.get(url + "/", timeout=5)
+def test_page_and_its_files_are_served(served_url):
+    html = httpx.get(served_url + "/", timeout=5)
     assert html.status_code == 200 and html.headers["content-type"].startswith("text/html")
     for asset in ("/static/page.js", "/static/png.js", "/static/page.css"):
-        assert asset in html.text and httpx.get(url + asset, timeout=5).status_code == 200
-    samples = httpx.get(url + "/samples.json", timeout=5).json()
+        assert asset in html.text and httpx.get(served_url + asset, timeout=5).status_code == 200
+    samples = httpx.get(served_url + "/samples.json", timeout=5).json()
     assert [s["name"] for s in samples] == ["coseg001", "coseg009"]
     for key in ("rgb", "depth", "segments", "options", "truth"):
-        assert httpx.get(url + samples[0][key], timeout=5).status_code == 200
+        assert httpx.get(served_url + samples[0][key], timeout=5).status_code == 200
 
 
 def test_uploaded_sample_frame_is_drawn_with_legend_and_object(page, tmp_path):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import io
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -17,13 +16,13 @@ from rich.console import Console
 from typer.testing import CliRunner
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.usefixtures("local_ray")
 
 from service.batch import OfflineBackend, app, batch_accuracy, read_results, run_batch  # noqa: E402
 from service.frame_folders import list_frames  # noqa: E402
 from service.ray_batch import (  # noqa: E402
     JsonlOutput,
     ParquetOutput,
-    init_ray,
     list_sources,
     ray_accuracy,
     run_ray_batch,
@@ -31,14 +30,6 @@ from service.ray_batch import (  # noqa: E402
 from tests.test_batch import copy_frames  # noqa: E402
 
 QUIET = Console(quiet=True)
-
-
-@pytest.fixture(scope="module", autouse=True)
-def local_ray():
-    os.environ["RAY_DEDUP_LOGS"] = "0"
-    init_ray(num_cpus=2, object_store_mb=100)
-    yield
-    ray.shutdown()
 
 
 def without_timings(records: dict[str, dict]) -> dict[str, dict]:

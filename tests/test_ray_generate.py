@@ -4,24 +4,15 @@ local run for the same seed, the manifest once all shards are in, resume, other 
 from __future__ import annotations
 
 import json
-import os
 
 import pytest
 
 ray = pytest.importorskip("ray")
+pytestmark = pytest.mark.usefixtures("local_ray")
 
-from service.ray_batch import init_ray  # noqa: E402
 from tests.test_data_engine import SMALL  # noqa: E402
 from training import data_engine  # noqa: E402
 from training.ray_generate import generate_ray  # noqa: E402
-
-
-@pytest.fixture(scope="module", autouse=True)
-def local_ray():
-    os.environ["RAY_DEDUP_LOGS"] = "0"
-    init_ray(num_cpus=2, object_store_mb=100)
-    yield
-    ray.shutdown()
 
 
 def test_ray_shards_are_the_local_bytes(tmp_path):
