@@ -5,11 +5,18 @@ worked on at once and at most ``max_queue`` wait for a place; a request past tho
 and one that waited longer than ``timeout_ms`` is refused instead of served late. Refusals raise
 :class:`service.errors.OverloadedError` (the HTTP layer answers 503 with ``Retry-After``), so under
 overload some clients get a fast "busy, retry" and the rest fresh answers.
+
+The ``Retry-After`` each refused client gets is its turn in a virtual queue, as a web waiting room
+estimates a wait from its position and the measured throughput: refused clients are given return times
+one service interval (1 / requests completed a second) apart, after the ones refused before them. Clients
+that honour it come back about when a place is free instead of all at once a second later, so the server
+spends its CPU on answers, not on refusing the same clients again and again.
 """
 
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import time
 from collections.abc import AsyncIterator, Callable
@@ -21,7 +28,11 @@ class Admission:
     """``max_in_flight``: requests worked on at once. ``max_queue``: requests waiting beyond those.
     ``timeout_ms``: longest wait for a place, milliseconds (also the deadline a request must start by).
     ``on_refuse(reason)``: called with ``"queue_full"`` or ``"timeout"`` for every refusal (metrics).
-    Use from one event loop."""
+    ``max_retry_after_s``: the longest wait a refusal suggests, seconds. Use from one event loop."""
+
+    #: Completions (timestamps) the throughput is measured over, and the longest time span they may cover (s).
+    RATE_WINDOW = 64
+    RATE_HORIZON_S = 5.0
 
     def __init__(
         self,
@@ -29,6 +40,7 @@ class Admission:
         max_queue: int,
         timeout_ms: float,
         on_refuse: Callable[[str], None] | None = None,
+        max_retry_after_s: float = 30.0,
     ):
         if max_in_flight < 1 or max_queue < 0 or timeout_ms <= 0:
             raise ValueError("max_in_flight >= 1, max_queue >= 0 and timeout_ms > 0 are required")
@@ -36,19 +48,36 @@ class Admission:
         self.max_queue = max_queue
         self.timeout_ms = timeout_ms
         self.on_refuse = on_refuse
+        self.max_retry_after_s = max_retry_after_s
         self.in_flight = 0
         self.waiting = 0
         self._slots: asyncio.Semaphore | None = None  # made on first use, on the serving loop
+        self._completed: collections.deque[float] = collections.deque(maxlen=self.RATE_WINDOW)
+        self._next_return = 0.0  # perf_counter time the last refused client was told to come back at
 
-    @property
-    def retry_after_s(self) -> float:
-        """The wait suggested to refused clients: about one deadline, at least a second."""
-        return max(1.0, self.timeout_ms / 1000)
+    def throughput(self, now: float | None = None) -> float | None:
+        """Requests completed a second over the recent completions, or None before there are enough."""
+        now = time.perf_counter() if now is None else now
+        recent = [t for t in self._completed if now - t <= self.RATE_HORIZON_S]
+        if len(recent) < 2 or recent[-1] <= recent[0]:
+            return None
+        return (len(recent) - 1) / (recent[-1] - recent[0])
+
+    def retry_after_s(self, now: float | None = None) -> float:
+        """The wait given to the client refused now (seconds, at least 1, the header's unit): one service
+        interval after the turn of the client refused before it, capped at ``max_retry_after_s``. Each call
+        takes a turn."""
+        now = time.perf_counter() if now is None else now
+        rate = self.throughput(now)
+        interval = 1.0 / rate if rate else 1.0 / self.max_in_flight
+        turn = max(self._next_return + interval, now + 1.0)
+        self._next_return = min(turn, now + self.max_retry_after_s)
+        return self._next_return - now
 
     def _refuse(self, reason: str, message: str) -> OverloadedError:
         if self.on_refuse is not None:
             self.on_refuse(reason)
-        return OverloadedError(message, retry_after_s=self.retry_after_s)
+        return OverloadedError(message, retry_after_s=self.retry_after_s())
 
     @contextlib.asynccontextmanager
     async def admit(self, arrived: float | None = None) -> AsyncIterator[None]:
@@ -80,3 +109,4 @@ class Admission:
         finally:
             self.in_flight -= 1
             self._slots.release()
+            self._completed.append(time.perf_counter())

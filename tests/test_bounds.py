@@ -106,6 +106,21 @@ async def test_admission_refuses_past_the_queue_and_the_deadline():
     assert gate.in_flight == 0 and gate.waiting == 0
 
 
+def test_refused_clients_get_turns_one_service_interval_apart():
+    gate = Admission(max_in_flight=2, max_queue=0, timeout_ms=100, max_retry_after_s=3.0)
+    gate._completed.extend([10.0 + k / 50 for k in range(50)])  # 50 requests a second just completed
+    assert gate.throughput(now=11.0) == pytest.approx(50)
+    waits = [gate.retry_after_s(now=11.0) for _ in range(5)]
+    assert waits[0] == pytest.approx(1.0)  # the header's least wait
+    assert np.diff(waits) == pytest.approx([0.02] * 4)  # each one service interval behind the one before
+    assert gate.retry_after_s(now=11.05) == pytest.approx(1.05)  # the turns already given still count
+    assert gate.retry_after_s(now=13.0) == pytest.approx(1.0)  # and lapse once past
+    assert max(gate.retry_after_s(now=12.0) for _ in range(500)) == pytest.approx(3.0)  # capped
+    assert gate.throughput(now=30.0) is None  # completions older than the horizon say nothing
+    gate.retry_after_s(now=100.0)
+    assert gate.retry_after_s(now=100.0) == pytest.approx(1.5)  # no rate yet: 1 / max_in_flight apart
+
+
 async def _enter(gate: Admission) -> None:
     async with gate.admit():
         pass
