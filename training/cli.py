@@ -155,16 +155,30 @@ def generate(
 
 @app.command("contact-sheet")
 def contact_sheet(
+    ctx: typer.Context,
     out: Path = typer.Option(..., "--out", help="PNG file to write."),
-    per_class: int = typer.Option(4, "--per-class", help="Examples per class."),
-    seed: int = typer.Option(0, "--seed", help="Seed of the examples."),
+    scenes_kind: str = typer.Option(
+        "single", "--scenes-kind", help="single (one row per class) | room (one row per room scene), as generate's."
+    ),
+    per_class: int = typer.Option(4, "--per-class", help="single: examples per class."),
+    rows: int = typer.Option(4, "--rows", help="room: room scenes (training scenes 0, 20, 40, ... of the seed)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the examples (room: the dataset seed of generate)."),
     classes: str | None = typer.Option(None, "--classes", help="Comma-separated subset of classes."),
 ) -> None:
-    """A PNG grid of rendered examples per class: intensity, depth, parts, segments."""
+    """A PNG grid of rendered examples: per class (intensity, depth, parts, segments) or, with --scenes-kind
+    room, per room scene (the whole frame: intensity, depth, instances by class, parts, segments)."""
     from training.contact_sheet import write_contact_sheet
+    from training.data_engine import SCENES_KINDS
 
+    if scenes_kind not in SCENES_KINDS:
+        _fail(f"--scenes-kind must be one of {', '.join(SCENES_KINDS)}, got {scenes_kind!r}", code=2)
+    unread = "rows" if scenes_kind == "single" else "per_class"
+    _refuse_unread_options(ctx, f"--scenes-kind {scenes_kind}", {p.name for p in ctx.command.params} - {unread})
     chosen = tuple(c.strip() for c in classes.split(",")) if classes else None
-    write_contact_sheet(out, per_class=per_class, seed=seed, classes=chosen)
+    try:
+        write_contact_sheet(out, per_class=per_class, seed=seed, classes=chosen, scenes_kind=scenes_kind, rows=rows)
+    except ValueError as error:
+        _fail(str(error), code=2)
     typer.echo(f"wrote {out}")
 
 
