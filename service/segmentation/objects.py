@@ -9,6 +9,11 @@ Fragments split off an object by occlusion (back legs behind a seat, a stem unde
 object in front of them when they are near it in the image, behind it, not much larger, and their footprint
 on the support plane lies within the object's footprint grown by ``join_margin_m``: a desk behind a chair
 does not stand within the chair's footprint, the chair's own back legs do.
+
+Table tops (raised planes, ``planes.is_raised``) are support for what stands on them, and objects themselves
+(tables are objects): each connected piece of at least ``table_min_area_m2`` becomes a region, and the regions
+next to it that lie below it and within its footprint (legs, apron) join it. A piece linked to the floor along
+its border is a fold of the floor, not a top: support.
 """
 
 from __future__ import annotations
@@ -19,15 +24,26 @@ import numpy as np
 from service.segmentation.graph import components, relabel
 from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid
-from service.segmentation.planes import Plane
+from service.segmentation.planes import Plane, fit_plane, is_raised
 
 
 def find_objects(
     grid: PatchGrid, plane_label: np.ndarray, planes: list[Plane], outline: np.ndarray, params: SegmenterParams
 ) -> tuple[int, np.ndarray]:
     """(count, (R, C) int32 object id per patch, 0 = none), ids 1..count in raster order."""
-    nodes = grid.valid & (plane_label < 0)
+    raised = (
+        [k for k, plane in enumerate(planes) if is_raised(plane.normal, plane.offset, planes[0], params)]
+        if planes
+        else []
+    )
+    n_tops, tops, top_planes, folds = _table_tops(grid, plane_label, planes, raised, params)
+    support = (plane_label >= 0) & ~np.isin(plane_label, raised) | folds
+    nodes = grid.valid & ~support & (tops == 0)
     count, labels = components(nodes, grid.link_h, grid.link_v)
+    labels[tops > 0] = count + tops[tops > 0]  # each table top is a region of its own
+    is_top = np.zeros(count + n_tops + 1, dtype=bool)
+    is_top[count + 1 :] = True
+    count += n_tops
     if count == 0:
         return 0, labels
     ids = labels.ravel()
@@ -35,9 +51,10 @@ def find_objects(
     # Fragments from min_part_px up may join an object (then count with it); the rest must be objects.
     keep = pixels >= min(params.min_part_px, params.min_object_px)
     keep[0] = False
-    touches = np.bincount(ids, weights=outline.ravel(), minlength=count + 1) > 0
-    if planes and touches[keep].any():
-        near = _near_planes(grid, planes, params.sliver_distance_m)
+    touches = (np.bincount(ids, weights=outline.ravel(), minlength=count + 1) > 0) & ~is_top
+    support_planes = [plane for k, plane in enumerate(planes) if k not in raised]
+    if support_planes and touches[keep].any():
+        near = _near_planes(grid, support_planes, params.sliver_distance_m)
         near_share = np.bincount(ids, weights=near.ravel(), minlength=count + 1) / np.maximum(
             np.bincount(ids, minlength=count + 1), 1
         )
@@ -45,11 +62,92 @@ def find_objects(
     if touches[keep].any() and params.sliver_width_px > 0:
         keep &= ~(touches & (_thickness_px(labels, count, params.patch_px) < params.sliver_width_px))
     mapping = np.where(keep, np.arange(count + 1), 0)
+    if n_tops:
+        mapping = _join_below_tops(grid, labels, mapping, count - n_tops, [planes[k] for k in top_planes], params)
     if planes:
         mapping = _join_occluded(grid, labels, mapping, pixels, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
+
+
+def _plane_axes(normal) -> np.ndarray:
+    """(3, 2) float32: two unit axes spanning the plane of ``normal``."""
+    normal = np.asarray(normal, dtype=np.float64)
+    axis_u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    axis_u /= np.linalg.norm(axis_u)
+    return np.stack([axis_u, np.cross(normal, axis_u)], axis=1).astype(np.float32)
+
+
+def _table_tops(
+    grid: PatchGrid, plane_label: np.ndarray, planes: list[Plane], raised: list[int], params: SegmenterParams
+) -> tuple[int, np.ndarray, list[int], np.ndarray]:
+    """The connected pieces of the raised planes' patches whose convex hull on the plane holds at least
+    ``table_min_area_m2``: (count, (R, C) int32 top id, 0 = none, the plane index of each top, and the (R, C)
+    bool patches of pieces that are a fold of the ground (linked to it along a fifth of their border or more):
+    support)."""
+    tops = np.zeros(plane_label.shape, dtype=np.int32)
+    folds = np.zeros(plane_label.shape, dtype=bool)
+    top_planes: list[int] = []
+    ground = plane_label == 0
+    for k in raised:
+        n, pieces = components(plane_label == k, grid.link_h, grid.link_v)
+        if n == 0:
+            continue
+        order, starts = _groups(pieces, n)
+        uv = grid.points.reshape(-1, 3) @ _plane_axes(planes[k].normal)
+        to_ground = _links_to(pieces, ground, grid, n)
+        border = _links_to(pieces, pieces == 0, grid, n, linked_only=False)
+        for piece in range(1, n + 1):
+            cells = order[starts[piece] : starts[piece + 1]]
+            if to_ground[piece] > 0.2 * border[piece]:
+                folds.ravel()[cells] = True
+                continue
+            if len(cells) < 3:
+                continue
+            area = cv2.contourArea(cv2.convexHull(uv[cells]))
+            if area >= params.table_min_area_m2:
+                top_planes.append(k)
+                tops.ravel()[cells] = len(top_planes)
+    return len(top_planes), tops, top_planes, folds
+
+
+def _links_to(pieces: np.ndarray, other: np.ndarray, grid: PatchGrid, n: int, linked_only: bool = True) -> np.ndarray:
+    """Per piece id 0..n: the grid neighbours (links where ``linked_only``) from the piece to ``other`` patches."""
+    total = np.zeros(n + 1)
+    for a, b, link in (
+        (pieces[:, :-1], other[:, 1:], grid.link_h),
+        (pieces[:, 1:], other[:, :-1], grid.link_h),
+        (pieces[:-1], other[1:], grid.link_v),
+        (pieces[1:], other[:-1], grid.link_v),
+    ):
+        hit = (a > 0) & b & (link if linked_only else True)
+        total += np.bincount(a[hit], minlength=n + 1)
+    return total
+
+
+def _join_below_tops(
+    grid: PatchGrid, labels: np.ndarray, mapping: np.ndarray, first_top: int, top_planes: list[Plane], params
+) -> np.ndarray:
+    """``mapping`` with the regions next to a table top (ids ``first_top + 1 ...``) that lie below it, within its
+    footprint, mapped to it (legs, apron, the top's rim)."""
+    count = len(mapping) - 1
+    order, starts = _groups(labels, count)
+    points = grid.points.reshape(-1, 3)
+    for a, b in sorted(_neighbour_pairs(labels, 2)):
+        fragment, top = (a, b) if b > first_top else (b, a)
+        if fragment > first_top or top <= first_top or not mapping[fragment] or mapping[fragment] != fragment:
+            continue
+        cells, top_cells = order[starts[fragment] : starts[fragment + 1]], order[starts[top] : starts[top + 1]]
+        normal, offset = fit_plane(points[top_cells])  # the top's own plane (the support plane may span several)
+        height = points[cells] @ normal + offset
+        if np.quantile(height, 0.8) > params.table_above_m:
+            continue  # it stands on the top
+        axes = _plane_axes(normal)
+        inside = _inside_footprint(points[top_cells] @ axes, points[cells] @ axes, params.table_margin_m)
+        if inside >= params.table_inside_fraction:
+            mapping[mapping == fragment] = mapping[top]
+    return mapping
 
 
 def _near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:

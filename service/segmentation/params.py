@@ -60,6 +60,21 @@ class SegmenterParams:
     #: ... by at least this share of its patches, and it has at most this many times the object's size.
     join_inside_fraction: float = 0.8
     join_max_size_ratio: float = 1.0
+    #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
+    #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
+    wall_max_behind_fraction: float = 0.02
+    wall_behind_m: float = 0.1
+    #: Table tops: a support plane within ``table_angle_deg`` of parallel to the first (largest) plane and at
+    #: least ``table_min_height_m`` nearer the camera is a raised surface. Its connected pieces of at least
+    #: ``table_min_area_m2`` (convex hull on the plane) still cut the objects standing on them off, but are
+    #: objects themselves, with the fragments next to them that lie below (no more than ``table_above_m`` above)
+    #: the top and within its footprint grown by ``join_margin_m`` (legs, apron). Smaller pieces are no support.
+    table_angle_deg: float = 10.0
+    table_min_height_m: float = 0.2
+    table_min_area_m2: float = 0.1
+    table_above_m: float = 0.03
+    table_margin_m: float = 0.2
+    table_inside_fraction: float = 0.5
 
     #: Parts: neighbouring patches meet convexly when (n_i - n_j).(x_i - x_j) > 0 or their normals differ
     #: by less than this angle (LCCP's concavity tolerance); concave pairs are cut.

@@ -6,7 +6,10 @@ normal is within ``plane_angle_deg``. The best hypothesis (most supporting patch
 taken by an earlier plane, each patch counted once) is refitted by least squares to its supporters.
 The largest plane must hold ``min_plane_fraction`` of the valid patches; each further plane
 ``min_extra_plane_fraction`` and a connected piece that reaches the frame's outline (within ``outline_band_px``
-of the image border), so that a table-like seat or box top in mid-frame is not taken for support.
+of the image border), so that a table-like seat or box top in mid-frame is not taken for support, and
+one that is not parallel to the first must have almost nothing behind it (a wall; a cupboard's front or an
+animal's flank has the floor beyond it). A plane parallel to the first and well above it is a raised
+surface (``is_raised``: a table top), kept wherever it lies; ``objects`` makes the tops objects.
 """
 
 from __future__ import annotations
@@ -64,6 +67,7 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
     loose = np.flatnonzero((grid.valid & ~grid.has_normal).reshape(-1))
     points, normals = grid.points.reshape(-1, 3)[index], grid.normals.reshape(-1, 3)[index]
     loose_points = grid.points.reshape(-1, 3)[loose]
+    all_points = grid.points.reshape(-1, 3)[grid.valid.reshape(-1)][:: max(n_valid // _SAMPLE, 1)]
     a, b = np.float32(params.plane_distance_a_m), np.float32(params.plane_distance_b_per_m)
     tolerance = a + b * points[:, 2] ** 2
     loose_tolerance = a + b * loose_points[:, 2] ** 2
@@ -89,13 +93,22 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         normal, offset = hyp_n[best], np.float32(hyp_d[best])
         members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
         if members.sum() >= 3:
-            normal, offset = _fit(points[members])
+            normal, offset = fit_plane(points[members])
             members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
         on = loose_free & (np.abs(loose_points @ normal + offset) < loose_tolerance)
         cells = np.concatenate([index[members], loose[on]])
         if len(cells) < needed and not planes:
             break  # the best plane is too small: no support surface in view
-        if len(cells) < needed or (planes and not _reaches_outline(cells, outline)):
+        raised = bool(planes) and is_raised(normal, offset, planes[0], params)
+        if (
+            len(cells) < needed
+            or (planes and not raised and not _reaches_outline(cells, outline))
+            or (
+                planes
+                and not raised
+                and _share_behind(all_points, normal, offset, params) > params.wall_max_behind_fraction
+            )
+        ):
             free &= ~members  # not support: its patches stay for the objects, but seed no further plane
             continue
         flat_label[cells] = len(planes)
@@ -106,11 +119,23 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
     return planes, label, outline
 
 
+def is_raised(normal, offset: float, ground: Plane, params: SegmenterParams) -> bool:
+    """Whether the plane ``normal . x + offset = 0`` is parallel to ``ground`` (both facing the camera) and nearer
+    the camera by at least ``table_min_height_m``: a table top (``ground`` itself is not)."""
+    cos = float(np.dot(normal, ground.normal))
+    return cos > np.cos(np.radians(params.table_angle_deg)) and ground.offset - offset >= params.table_min_height_m
+
+
+def _share_behind(points: np.ndarray, normal: np.ndarray, offset, params: SegmenterParams) -> float:
+    """Share of ``points`` (a sample of the valid patches) more than ``wall_behind_m`` behind the plane."""
+    return float(np.mean(points @ normal + offset < -params.wall_behind_m))
+
+
 def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> np.ndarray:
     return free & (np.abs(points @ normal + offset) < tolerance) & (normals @ normal > cos_angle)
 
 
-def _fit(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
+def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
     """Least-squares plane through ``points`` (N, 3) (an even subsample of at most ``_FIT_POINTS`` of them):
     unit normal (float32) towards the camera and offset."""
     points = points[:: max(len(points) // _FIT_POINTS, 1)]
