@@ -89,9 +89,9 @@ _FORMAT_NAMES = {"png": "PNG", "jpeg": "JPEG", "npy": ".npy"}
 _NPY_HEADER_ERRORS = (ValueError, TypeError, SyntaxError, RecursionError, OverflowError, tokenize.TokenError)
 
 
-def npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], np.dtype, int]:
-    """(shape, dtype, offset of the array data in bytes) of a ``.npy`` file (format 1.0 or 2.0), read with
-    numpy's header parser and nothing else of the file touched (C and Fortran order are both loaded)."""
+def npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], bool, np.dtype, int]:
+    """(shape, Fortran order, dtype, offset of the array data in bytes) of a ``.npy`` file (format 1.0 or 2.0),
+    read with numpy's header parser and nothing else of the file touched."""
     stream = io.BytesIO(data)
     readers = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
     try:
@@ -101,20 +101,21 @@ def npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], np.dtype, int]
         header = readers[version](stream, max_header_size=NPY_MAX_HEADER)
     except _NPY_HEADER_ERRORS as exc:
         raise ImageError(field, f"has an unreadable .npy header: {str(exc).splitlines()[0]}") from None
-    shape, _, dtype = header
-    return shape, dtype, stream.tell()
+    shape, fortran_order, dtype = header
+    return shape, fortran_order, dtype, stream.tell()
 
 
 def load_npy(
     data: bytes, field: str, max_pixels: int, itemsizes: tuple[int, ...], channels: tuple[int, ...]
 ) -> np.ndarray:
     """A ``.npy`` array of unsigned integers (``itemsizes`` bytes each, any byte order, C or Fortran order),
-    shape (H, W) or (H, W, C) with C in ``channels``, as a C-contiguous native-order array.
+    shape (H, W) or (H, W, C) with C in ``channels``, as a C-contiguous native-order array: a read-only view of
+    ``data`` itself when it is stored so (C order, native byte order), else one copy.
 
-    Everything is checked on the header before the array is allocated: dtype (no objects, so nothing is ever
+    Everything is checked on the header before the array is made: dtype (no objects, so nothing is ever
     unpickled), rank, channels, the pixel limit, and that the header claims exactly the bytes present.
     """
-    shape, dtype, offset = npy_header(data, field)
+    shape, fortran_order, dtype, offset = npy_header(data, field)
     names = " or ".join(f"uint{8 * size}" for size in itemsizes)
     if dtype.kind != "u" or dtype.itemsize not in itemsizes:
         raise ImageError(field, f"must be a .npy array of {names}, got dtype {dtype}")
@@ -131,7 +132,9 @@ def load_npy(
         raise ImageError(
             field, f"holds {len(data) - offset} bytes of .npy array data, its header claims {shape} {dtype}: {claimed}"
         )
-    image = np.load(io.BytesIO(data), allow_pickle=False)
+    image = np.frombuffer(data, dtype, count=math.prod(shape), offset=offset).reshape(
+        shape, order="F" if fortran_order else "C"
+    )
     return np.ascontiguousarray(image, dtype=dtype.newbyteorder("="))
 
 

@@ -133,6 +133,19 @@ def test_npy_byte_order_and_fortran_order_are_loaded():
     assert np.array_equal(decode_intensity(npy(rgb), LIMIT), decode_intensity(npy(np.ascontiguousarray(rgb)), LIMIT))
 
 
+def test_npy_in_c_order_is_a_read_only_view_of_the_received_bytes():
+    depth = rng.integers(0, 60000, (20, 30), dtype=np.uint16)
+    data = npy(depth)
+    view = decode_depth(data, LIMIT)
+    assert np.shares_memory(view, np.frombuffer(data, np.uint8)) and not view.flags.writeable
+    grey = decode_intensity(npy(depth.astype(np.uint8)), LIMIT)
+    assert not grey.flags.writeable and np.array_equal(grey, depth.astype(np.uint8))
+    for stored in (depth.astype(">u2"), np.asfortranarray(depth)):  # copied once into native C order
+        data = npy(stored)
+        copy = decode_depth(data, LIMIT)
+        assert not np.shares_memory(copy, np.frombuffer(data, np.uint8)) and np.array_equal(copy, depth)
+
+
 _DEPTH = np.zeros((10, 12), np.uint16)
 
 

@@ -65,6 +65,20 @@ def _resolve(future: asyncio.Future, result: BatchResult | None, error: BaseExce
         future.set_result(result)
 
 
+class Announcement:
+    """One request's mark from :meth:`MicroBatcher.announce`."""
+
+    def __init__(self, batcher: MicroBatcher):
+        self._batcher: MicroBatcher | None = batcher
+
+    def withdraw(self) -> None:
+        """End the mark (again: nothing)."""
+        batcher, self._batcher = self._batcher, None
+        if batcher is not None:
+            with batcher._lock:
+                batcher._announced -= 1
+
+
 class MicroBatcher:
     """Batches ``predict(inputs (N, C, 96, 96)) -> {head: (N, K)}`` calls across requests.
 
@@ -101,16 +115,17 @@ class MicroBatcher:
                 self._thread.start()
 
     @contextlib.contextmanager
-    def announce(self) -> Iterator[None]:
+    def announce(self) -> Iterator[Announcement]:
         """Mark a request on its way to :meth:`submit` (while its frame is prepared): batches wait up to
-        ``max_delay_ms`` for more requests only while some are announced."""
+        ``max_delay_ms`` for more requests only while some are announced. The request withdraws its mark when
+        it submits (:meth:`Announcement.withdraw`), so that no batch waits for a request already in it."""
         with self._lock:
             self._announced += 1
+        announcement = Announcement(self)
         try:
-            yield
+            yield announcement
         finally:
-            with self._lock:
-                self._announced -= 1
+            announcement.withdraw()
 
     async def submit(self, inputs: np.ndarray) -> BatchResult:
         """Queue ``inputs`` for the next batch and wait for its outputs (raises what ``predict`` raised)."""

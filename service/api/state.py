@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
 import numpy as np
-from fastapi import Request
+from fastapi import Depends, Request
 
 from service.admission import Admission
 from service.api.batching import MicroBatcher
@@ -96,11 +96,12 @@ class ServiceState:
             executor.shutdown(wait=True)
 
 
-def get_state(request: Request) -> ServiceState:
-    """The app's state, as a FastAPI dependency (``Depends(get_state)``; tests may override it)."""
+async def get_state(request: Request) -> ServiceState:
+    """The app's state, as a FastAPI dependency (``Depends(get_state)``; tests may override it). Async, so that
+    FastAPI calls it on the event loop instead of a worker thread."""
     return request.app.state.service
 
 
-def get_perceiver(request: Request) -> Perceiver:
+async def get_perceiver(state: ServiceState = Depends(get_state)) -> Perceiver:
     """The ready pipeline, as a FastAPI dependency: 503 while the model loads."""
-    return get_state(request).require_ready()
+    return state.require_ready()

@@ -143,9 +143,7 @@ _MAX_FORM_FIELDS = 8
 async def _read_request(request: Request, state: ServiceState) -> EncodedFrame:
     media = request.headers.get("content-type", "").split(";")[0].strip().lower()
     if media == "multipart/form-data":
-        limit = state.settings.max_body_bytes
-        async with request.form(max_files=_MAX_FORM_FIELDS, max_fields=_MAX_FORM_FIELDS, max_part_size=limit) as form:
-            return await parse_multipart(form)
+        return await parse_multipart(request.headers["content-type"], request.stream(), _MAX_FORM_FIELDS)
     if media == "application/json":
         body = await request.body()
         return await state.offload(parse_json, body)
@@ -196,8 +194,13 @@ async def perceive(
     try:
         encoded = await _read_request(request, state)
         receive_ms = (time.perf_counter() - arrived) * 1000
-        with state.batcher.announce():  # a batch about to run may wait for this request's parts
-            response = await perceiver.perceive_async(encoded, state.predict, state.offload)
+        with state.batcher.announce() as announcement:  # a batch about to run may wait for this request's parts
+
+            async def predict(inputs):
+                announcement.withdraw()  # its parts are in: no batch waits for them any more
+                return await state.predict(inputs)
+
+            response = await perceiver.perceive_async(encoded, predict, state.offload)
     finally:
         state.served += 1
     response.timings_ms = {"receive": receive_ms, **response.timings_ms}
