@@ -201,35 +201,47 @@ def _join_occluded(
     ids = labels.ravel()
     patches = np.bincount(ids, minlength=count + 1)
     depth = np.bincount(ids, weights=grid.points[..., 2].ravel(), minlength=count + 1) / np.maximum(patches, 1)
+    order, starts = _groups(labels, count)
+    height = grid.points.reshape(-1, 3) @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
+
+    def under(a: int, b: int) -> bool:
+        """Whether region ``a`` reaches no higher than region ``b`` above the first plane (90th percentiles, within
+        ``join_below_m``): a leg under a table top seen edge-on, a stem under a shade."""
+        ha, hb = height[order[starts[a] : starts[a + 1]]], height[order[starts[b] : starts[b + 1]]]
+        return bool(np.quantile(ha, 0.9) <= np.quantile(hb, 0.9) + params.join_below_m)
+
     candidates = []
     for a, b in _neighbour_pairs(labels, 2):
         if mapping[a] and mapping[b]:
-            fragment, host = (a, b) if depth[a] > depth[b] else (b, a)  # the one behind may be occluded
-            if pixels[fragment] <= params.join_max_size_ratio * pixels[host] and pixels[host] >= params.min_object_px:
-                candidates.append((fragment, host))
+            for fragment, host in ((a, b), (b, a)):
+                # The one behind may be occluded, if not larger; the one below may hang from an overhang (a top
+                # seen edge-on, of any size: the table's margin).
+                if depth[fragment] > depth[host]:
+                    if (
+                        pixels[fragment] <= params.join_max_size_ratio * pixels[host]
+                        and pixels[host] >= params.min_object_px
+                    ):
+                        candidates.append((fragment, host, params.join_margin_m, params.join_inside_fraction))
+                elif under(fragment, host):
+                    candidates.append((fragment, host, params.join_below_margin_m, params.join_inside_fraction))
     if not candidates:
         return mapping
-    normal = np.asarray(ground.normal, dtype=np.float64)
-    axis_u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-    axis_u /= np.linalg.norm(axis_u)
-    axis_v = np.cross(normal, axis_u)
-    order, starts = _groups(labels, count)
-    plane_uv = grid.points.reshape(-1, 3) @ np.stack([axis_u, axis_v], axis=1).astype(np.float32)
+    plane_uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
 
     def footprint(k: int) -> np.ndarray:
         return plane_uv[order[starts[k] : starts[k + 1]]]
 
     # Smallest fragments first, each to its largest qualifying host.
-    for fragment, host in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
+    for fragment, host, margin, share in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
         if mapping[fragment] != fragment:
             continue  # already joined
         host_uv, fragment_uv = footprint(host), footprint(fragment)
         # The share within the host's bounding box grown by the margin bounds the share within its hull.
-        lo, hi = host_uv.min(axis=0) - params.join_margin_m, host_uv.max(axis=0) + params.join_margin_m
+        lo, hi = host_uv.min(axis=0) - margin, host_uv.max(axis=0) + margin
         in_box = np.mean(((fragment_uv >= lo) & (fragment_uv <= hi)).all(axis=1))
-        if in_box < params.join_inside_fraction:
+        if in_box < share:
             continue
-        if _inside_footprint(host_uv, fragment_uv, params.join_margin_m) >= params.join_inside_fraction:
+        if _inside_footprint(host_uv, fragment_uv, margin) >= share:
             mapping[mapping == fragment] = mapping[host]
     return mapping
 

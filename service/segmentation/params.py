@@ -60,6 +60,11 @@ class SegmenterParams:
     #: ... by at least this share of its patches, and it has at most this many times the object's size.
     join_inside_fraction: float = 0.8
     join_max_size_ratio: float = 1.0
+    #: ... and, not behind it, whatever its size, when it reaches no higher above the first plane than the object
+    #: (90th percentiles, within ``join_below_m``) and its footprint lies within the object's grown by
+    #: ``join_below_margin_m`` (a leg under a table top seen edge-on, a stem under a shade).
+    join_below_m: float = 0.0
+    join_below_margin_m: float = 0.08
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02
@@ -68,7 +73,8 @@ class SegmenterParams:
     #: least ``table_min_height_m`` nearer the camera is a raised surface. Its connected pieces of at least
     #: ``table_min_area_m2`` (convex hull on the plane) still cut the objects standing on them off, but are
     #: objects themselves, with the fragments next to them that lie below (no more than ``table_above_m`` above)
-    #: the top and within its footprint grown by ``join_margin_m`` (legs, apron). Smaller pieces are no support.
+    #: the top's own plane and within its footprint grown by ``table_margin_m`` for ``table_inside_fraction`` of
+    #: their patches (legs, apron). Smaller pieces are no support; pieces linked to the floor are a fold of it.
     table_angle_deg: float = 10.0
     table_min_height_m: float = 0.2
     table_min_area_m2: float = 0.1
