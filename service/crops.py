@@ -160,11 +160,18 @@ def crop_object(
     return ObjectCrop(dense=dense, object_mask=object_mask, part_masks=part_masks, segment_ids=ids, box=box)
 
 
-def part_inputs(crop: ObjectCrop, channels: Sequence[str], parts: np.ndarray | None = None) -> np.ndarray:
+def part_inputs(
+    crop: ObjectCrop, channels: Sequence[str], parts: np.ndarray | None = None, out: np.ndarray | None = None
+) -> np.ndarray:
     """Raw (unnormalised) inputs (P, len(channels), S, S) float32 for the parts of ``crop`` at the indices
-    ``parts`` (default: every part, in ``segment_ids`` order)."""
+    ``parts`` (default: every part, in ``segment_ids`` order), written into ``out`` when given (a float32
+    array of that shape, e.g. rows of a larger batch)."""
     part_masks = crop.part_masks if parts is None else crop.part_masks[parts]
-    out = np.empty((len(part_masks), len(channels), CROP_SIZE, CROP_SIZE), dtype=np.float32)
+    shape = (len(part_masks), len(channels), CROP_SIZE, CROP_SIZE)
+    if out is None:
+        out = np.empty(shape, dtype=np.float32)
+    elif out.shape != shape or out.dtype != np.float32:
+        raise ValueError(f"out must be float32 of shape {shape}, got {out.dtype} {out.shape}")
     for k, name in enumerate(channels):
         if name == "mask":
             out[:, k] = crop.object_mask[None].astype(np.float32)
@@ -181,8 +188,12 @@ def channel_statistics(raw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mean.astype(np.float32), np.where(scale > 0, scale, 1.0).astype(np.float32)
 
 
-def normalise(raw: np.ndarray, mean: np.ndarray, scale: np.ndarray) -> np.ndarray:
-    """Zero-centre and scale raw inputs (N, C, S, S) with per-channel training statistics."""
+def normalise(raw: np.ndarray, mean: np.ndarray, scale: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Zero-centre and scale raw inputs (N, C, S, S) with per-channel training statistics, float32; into
+    ``out`` when given (``out=raw`` normalises a float32 batch in place)."""
     mean = np.asarray(mean, dtype=np.float32)[None, :, None, None]
     scale = np.asarray(scale, dtype=np.float32)[None, :, None, None]
-    return ((raw - mean) / scale).astype(np.float32, copy=False)
+    if out is None:
+        return ((raw - mean) / scale).astype(np.float32, copy=False)
+    np.subtract(raw, mean, out=out)
+    return np.divide(out, scale, out=out)

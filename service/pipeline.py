@@ -439,10 +439,12 @@ class Perceiver:
         return _Part(segment_id, pixels, "classified")
 
     def input_chunks(self, prepared: Prepared) -> Iterator[np.ndarray]:
-        """Normalised network inputs of the classified parts, in row order, at most ``limits.chunk_parts`` rows
-        (N, C, 96, 96) at a time: each object is cropped once, its parts' inputs made chunk by chunk."""
+        """Normalised network inputs of the classified parts, in row order, ``limits.chunk_parts`` rows
+        (N, C, 96, 96) at a time (the last chunk fewer): each object is cropped once and its parts' inputs
+        written into the chunk being filled, so the parts of several small objects share one model call."""
         frame, meta, size = prepared.frame, self.meta, self.limits.chunk_parts
-        mean, scale = np.array(meta.mean), np.array(meta.scale)
+        shape = (len(meta.channels), CROP_SIZE, CROP_SIZE)
+        chunk, filled, left = None, 0, prepared.rows
         for obj in prepared.objects:
             keep = np.array([k for k, p in enumerate(obj.parts) if p.row is not None], dtype=np.int64)
             if not keep.size:
@@ -456,13 +458,21 @@ class Perceiver:
                 box=obj.box,
                 normals=self.needs_normals,
             )
-            for start in range(0, keep.size, size):
-                inputs = normalise(part_inputs(crop, meta.channels, keep[start : start + size]), mean, scale)
-                if not np.isfinite(inputs).all():
-                    raise FieldError(
-                        "options", "depth_scale and intrinsics give non-finite network inputs for this frame"
-                    )
-                yield inputs
+            start = 0
+            while start < keep.size:
+                if chunk is None:
+                    chunk, filled = np.empty((min(size, left), *shape), dtype=np.float32), 0
+                take = min(len(chunk) - filled, keep.size - start)
+                part_inputs(crop, meta.channels, keep[start : start + take], out=chunk[filled : filled + take])
+                start, filled, left = start + take, filled + take, left - take
+                if filled == len(chunk):
+                    normalise(chunk, meta.mean, meta.scale, out=chunk)
+                    if not np.isfinite(chunk).all():
+                        raise FieldError(
+                            "options", "depth_scale and intrinsics give non-finite network inputs for this frame"
+                        )
+                    yield chunk
+                    chunk = None
 
     def inputs(self, prepared: Prepared) -> np.ndarray:
         """All of :meth:`input_chunks` in one array (N, C, 96, 96): for tests and benchmarks of small frames."""

@@ -89,6 +89,19 @@ def test_chunked_inputs_give_the_same_answer(tiny_model_path):
     assert small.objects == whole.objects
 
 
+def test_parts_of_several_objects_share_chunks(tiny_model_path):
+    model = PartModel(tiny_model_path, intra_op_threads=1)
+    frame = _frame(_blocks(64, 64, 16))  # 16 segments
+    objects = [[1, 2, 3], [4], [5, 6], [7, 8, 9, 10, 11], [12, 13, 14, 15, 16]]
+    perceiver = Perceiver(model, limits=Limits(chunk_parts=4))
+    prepared = perceiver.preprocess(frame, objects)
+    sizes = [len(chunk) for chunk in perceiver.input_chunks(prepared)]
+    assert sizes == [4, 4, 4, 4]  # not one call per object (3, 1, 2, 4, 1 + 4)
+    whole = Perceiver(model, limits=Limits(chunk_parts=64))
+    assert np.array_equal(np.concatenate(list(perceiver.input_chunks(prepared))), whole.inputs(prepared))
+    assert perceiver.perceive(frame, objects).objects == whole.perceive(frame, objects).objects
+
+
 async def test_admission_refuses_past_the_queue_and_the_deadline():
     refused = []
     gate = Admission(max_in_flight=1, max_queue=1, timeout_ms=50, on_refuse=refused.append)
