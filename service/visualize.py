@@ -38,7 +38,7 @@ def label_colour(label: str | None) -> tuple[int, int, int]:
     return int(b), int(g), int(r)
 
 
-def _anchor(mask: np.ndarray) -> tuple[int, int]:
+def label_anchor(mask: np.ndarray) -> tuple[int, int]:
     """(u, v) pixel where a segment's label goes: its centroid when that lies in the segment, else the segment
     pixel farthest from the segment's border (for non-convex or split segments, e.g. four chair legs)."""
     vs, us = np.nonzero(mask)
@@ -50,7 +50,7 @@ def _anchor(mask: np.ndarray) -> tuple[int, int]:
     return int(u), int(v)
 
 
-def _put_text(image: np.ndarray, text: str, u: int, v: int, scale: float, centred: bool = True) -> None:
+def put_label(image: np.ndarray, text: str, u: int, v: int, scale: float, centred: bool = True) -> None:
     """White text outlined in black, centred on (u, v) if ``centred`` else starting there, kept in the image.
 
     The outline is the dilated glyph mask: drawing a thicker black text instead would shift it, since OpenCV
@@ -103,13 +103,13 @@ def _legend(height: int, entries: list[tuple[str, tuple[int, int, int]]], scale:
     """The legend panel (height, width, 3): a swatch and the label of each part colour."""
     panel = np.full((height, int(_LEGEND_WIDTH * scale), 3), 40, np.uint8)
     step = int(22 * scale)
-    _put_text(panel, "parts", int(8 * scale), step, scale, False)
+    put_label(panel, "parts", int(8 * scale), step, scale, False)
     for k, (text, colour) in enumerate(entries):
         v = (k + 2) * step
         if v > height - 4:
             break
         cv2.rectangle(panel, (int(8 * scale), v - int(12 * scale)), (int(22 * scale), v + int(2 * scale)), colour, -1)
-        _put_text(panel, text, int(30 * scale), v, scale, False)
+        put_label(panel, text, int(30 * scale), v, scale, False)
     return panel
 
 
@@ -149,10 +149,10 @@ def render_overlay(
             _rotation_arrow(image, mask, obj.rotation.degrees, scale)
         u0, v0, u1, v1 = obj.bbox  # the object's box and its number, as in the header lines
         cv2.rectangle(image, (u0, v0), (u1 - 1, v1 - 1), (255, 255, 255), 1, cv2.LINE_AA)
-        _put_text(image, str(k + 1), u0 + int(8 * scale), v0 + int(14 * scale), scale)
+        put_label(image, str(k + 1), u0 + int(8 * scale), v0 + int(14 * scale), scale)
     for mask, text, right in labels:
-        u, v = _anchor(mask)
-        _put_text(image, text, u, v, scale)
+        u, v = label_anchor(mask)
+        put_label(image, text, u, v, scale)
         if right is not None:
             (w, _), _ = cv2.getTextSize(text, _FONT, scale, 1)
             _mark(image, u + w // 2 + int(12 * scale), v, right, scale)
@@ -160,7 +160,7 @@ def render_overlay(
         cls = f"{obj.object_class.label} {obj.object_class.probability:.2f}" if obj.object_class else "unclassified"
         rot = f", rotation {obj.rotation.degrees:.0f} deg" if obj.rotation else ""
         text, v = f"object {k + 1}: {cls}{rot}", int((k + 1) * 26 * scale / 0.5)
-        _put_text(image, text, 6, v, scale * 1.1, False)
+        put_label(image, text, 6, v, scale * 1.1, False)
         if truth is not None and obj.object_class is not None and "class" in truth:
             (w, h), _ = cv2.getTextSize(text, _FONT, scale * 1.1, 1)
             _mark(image, 6 + w + int(14 * scale), v - h // 2, obj.object_class.label == truth["class"], scale)
