@@ -9,6 +9,8 @@ import cv2
 import httpx
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from service.api.requests import parse_multipart
 from service.errors import FieldError
@@ -135,3 +137,28 @@ def test_npy_frame_without_a_mask_is_segmented_as_its_png_twin(client):
     assert response.status_code == 200, response.text
     assert len(expected["objects"]) >= 2 and response.json()["objects"] == expected["objects"]
     assert response.json()["segmentation"] == expected["segmentation"]
+
+
+@given(
+    cut=st.integers(0, 10_000),
+    flips=st.lists(st.tuples(st.integers(0, 10_000), st.integers(0, 255)), max_size=6),
+    insert=st.binary(max_size=40),
+    size=st.integers(1, 600),
+)
+@settings(max_examples=150, deadline=None)
+def test_damaged_forms_parse_or_name_a_field(cut, flips, insert, size):
+    """A valid form truncated, with bytes changed and inserted, read in any chunking: a frame or a FieldError."""
+    files = {k: v[:200] for k, v in _frame().items()}
+    content_type, body = _body(files, {"options": "{}"})
+    data = bytearray(body[: len(body) - cut % len(body)])
+    for at, value in flips:
+        if data:
+            data[at % len(data)] = value
+    at = cut % (len(data) + 1)
+    data[at:at] = insert
+    try:
+        frame = _parse(content_type, bytes(data), size)
+    except FieldError as exc:
+        assert exc.field and 400 <= exc.status < 500
+    else:
+        assert frame.rgb is not None and frame.depth is not None
