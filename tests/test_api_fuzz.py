@@ -183,4 +183,10 @@ def test_random_npy_fields_never_500(field, dtype, shape, fortran, cut, header_t
     response = TestClient(_app()).post("/v1/perceive", **_npy_multipart(files))
     _check(response)
     if response.status_code >= 400:  # the app's 2 MB body limit answers 413 for the whole body
-        assert response.json()["error"]["field"] in ({field, "body"} if response.status_code == 413 else {field})
+        error = response.json()["error"]
+        if response.status_code == 413:
+            assert error["field"] in {field, "body"}
+        elif field == "depth" and "differs from depth" in error["message"]:  # a valid depth of another size
+            assert error["field"] in {"rgb", "segments"}  # the frame's size check names the other image
+        else:
+            assert error["field"] == field
