@@ -66,6 +66,7 @@ def find_objects(
         mapping = _join_below_tops(grid, labels, mapping, count - n_tops, [planes[k] for k in top_planes], params)
     if planes:
         mapping = _join_occluded(grid, labels, mapping, pixels, planes[0], params)
+        mapping = _join_floating(grid, labels, mapping, support, outline, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
@@ -73,10 +74,16 @@ def find_objects(
 
 def _plane_axes(normal) -> np.ndarray:
     """(3, 2) float32: two unit axes spanning the plane of ``normal``."""
-    normal = np.asarray(normal, dtype=np.float64)
-    axis_u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
-    axis_u /= np.linalg.norm(axis_u)
-    return np.stack([axis_u, np.cross(normal, axis_u)], axis=1).astype(np.float32)
+    n = np.asarray(normal, dtype=np.float64)
+    helper = np.array([1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    u = _cross(n, helper)
+    u /= np.sqrt(u @ u)
+    return np.stack([u, _cross(n, u)], axis=1).astype(np.float32)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross product of two 3-vectors (np.cross costs tens of microseconds)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
 
 
 def _table_tops(
@@ -161,7 +168,8 @@ def _near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.
 def _groups(labels: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat patch indices sorted by object id, and where each id 0..count starts in them (count + 2)."""
     ids = labels.ravel()
-    order = np.argsort(ids, kind="stable")
+    # A stable sort of 16-bit keys is a radix sort: several times faster than sorting int32 ids.
+    order = np.argsort(ids.astype(np.uint16) if count < 65536 else ids, kind="stable")
     starts = np.searchsorted(ids[order], np.arange(count + 2))
     return order, starts
 
@@ -203,12 +211,12 @@ def _join_occluded(
     depth = np.bincount(ids, weights=grid.points[..., 2].ravel(), minlength=count + 1) / np.maximum(patches, 1)
     order, starts = _groups(labels, count)
     height = grid.points.reshape(-1, 3) @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
+    top = _region_extreme(height, order, starts, np.maximum)  # how high each region reaches above the first plane
 
     def under(a: int, b: int) -> bool:
-        """Whether region ``a`` reaches no higher than region ``b`` above the first plane (90th percentiles, within
-        ``join_below_m``): a leg under a table top seen edge-on, a stem under a shade."""
-        ha, hb = height[order[starts[a] : starts[a + 1]]], height[order[starts[b] : starts[b + 1]]]
-        return bool(np.quantile(ha, 0.9) <= np.quantile(hb, 0.9) + params.join_below_m)
+        """Whether region ``a`` reaches no higher than region ``b`` above the first plane (within ``join_below_m``):
+        a leg under a table top seen edge-on, a stem under a shade."""
+        return bool(top[a] <= top[b] + params.join_below_m)
 
     candidates = []
     for a, b in _neighbour_pairs(labels, 2):
@@ -244,6 +252,84 @@ def _join_occluded(
         if _inside_footprint(host_uv, fragment_uv, margin) >= share:
             mapping[mapping == fragment] = mapping[host]
     return mapping
+
+
+def _join_floating(
+    grid: PatchGrid,
+    labels: np.ndarray,
+    mapping: np.ndarray,
+    support: np.ndarray,
+    outline: np.ndarray,
+    ground: Plane,
+    params: SegmenterParams,
+) -> np.ndarray:
+    """``mapping`` with floating regions joined to the nearest region in 3-D within ``float_join_m``.
+
+    A region floats when its lowest patch is more than ``float_min_height_m`` above the first plane and, below its
+    bottom edge in the image, nothing holds it up: within ``float_look_patches`` under each of its bottom patches
+    there is no patch of another region or dropped fragment that is in front of it (it may hide what the region
+    stands on), continues it, or lies at most ``float_hold_m`` (or the depth-jump threshold) behind it (a box it
+    overhangs); only no reading, support planes and the far background. Regions on the outline are left alone.
+    A candle whose thin arm the sensor lost floats; the upper of two stacked boxes does not.
+    """
+    if params.float_join_m <= 0:
+        return mapping
+    mapped = np.take(mapping, labels)
+    count = len(mapping) - 1
+    # Cheap tests first: off the outline and its lowest patch above the first plane.
+    height = grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
+    order, starts = _groups(mapped, count)
+    lowest = _region_extreme(height.ravel(), order, starts, np.minimum)
+    on_outline = np.bincount(mapped[outline], minlength=count + 1) > 0
+    floating = (np.nan_to_num(lowest, nan=-np.inf) > params.float_min_height_m) & ~on_outline
+    floating[0] = False
+    if not floating.any():
+        return mapping
+    z = grid.points[..., 2]
+    here, below = mapped[:-1], mapped[1:]
+    bottom = (here > 0) & (below != here)
+    holds = np.zeros(here.shape, dtype=bool)
+    for step in range(1, params.float_look_patches + 1):  # a surface within a few patches below may hold it
+        under = (slice(step, None), slice(None))
+        holds[: here.shape[0] - step + 1] |= (
+            grid.valid[under]
+            & ~support[under]
+            & (mapped[under] != mapped[:-step])
+            & (z[under] < z[:-step] + np.maximum(grid.jump[:-step], params.float_hold_m))
+        )
+    n_bottom = np.bincount(here[bottom], minlength=count + 1)
+    n_held = np.bincount(here[bottom & holds], minlength=count + 1)
+    floating &= (n_bottom > 0) & (n_held <= 0.1 * n_bottom)
+    if not floating.any():
+        return mapping
+    points = grid.points.reshape(-1, 3)
+    sizes = starts[1:] - starts[:-1]
+    reach, cols = params.float_reach_patches, mapped.shape[1]
+    for k in sorted(np.flatnonzero(floating), key=lambda k: sizes[k]):
+        cells = order[starts[k] : starts[k + 1]]
+        r, c = cells // cols, cells % cols
+        window = mapped[max(r.min() - reach, 0) : r.max() + reach + 1, max(c.min() - reach, 0) : c.max() + reach + 1]
+        best, best_d = 0, params.float_join_m
+        mine = points[cells[::2]]
+        for other in np.unique(window):
+            if other == 0 or other == k:
+                continue
+            theirs = points[order[starts[other] : starts[other + 1]]][::2]
+            d = float(np.sqrt(((mine[:, None, :] - theirs[None, :, :]) ** 2).sum(axis=2).min()))
+            if d < best_d:
+                best, best_d = int(other), d
+        if best:
+            mapping[mapping == k] = mapping[best] if mapping[best] else best
+    return mapping
+
+
+def _region_extreme(values: np.ndarray, order: np.ndarray, starts: np.ndarray, ufunc) -> np.ndarray:
+    """(count + 1,) ``ufunc`` (np.minimum or np.maximum) reduction of the flat ``values`` over each region, from
+    :func:`_groups`' ``order`` and ``starts``; nan for regions without patches."""
+    out = np.full(len(starts) - 1, np.nan, dtype=np.float32)
+    some = starts[:-1] < starts[1:]
+    out[some] = ufunc.reduceat(values[order], starts[:-1][some])
+    return out
 
 
 def _inside_footprint(host_uv: np.ndarray, fragment_uv: np.ndarray, margin_m: float) -> float:

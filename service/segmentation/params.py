@@ -61,10 +61,20 @@ class SegmenterParams:
     join_inside_fraction: float = 0.8
     join_max_size_ratio: float = 1.0
     #: ... and, not behind it, whatever its size, when it reaches no higher above the first plane than the object
-    #: (90th percentiles, within ``join_below_m``) and its footprint lies within the object's grown by
+    #: (highest patches, within ``join_below_m``) and its footprint lies within the object's grown by
     #: ``join_below_margin_m`` (a leg under a table top seen edge-on, a stem under a shade).
     join_below_m: float = 0.0
     join_below_margin_m: float = 0.08
+    #: A region floating above the first plane by more than ``float_min_height_m`` with nothing under it joins the
+    #: nearest region (3-D distance between patches) within ``float_join_m`` among those within
+    #: ``float_reach_patches`` in the image (0 = off): a candle whose thin arm the sensor lost. Nothing under it: no
+    #: patch of another region within ``float_look_patches`` below its bottom edge in the image that is nearer, or
+    #: at most ``float_hold_m`` (or the depth-jump threshold) farther.
+    float_min_height_m: float = 0.05
+    float_join_m: float = 0.1
+    float_reach_patches: int = 8
+    float_look_patches: int = 3
+    float_hold_m: float = 0.15
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02
