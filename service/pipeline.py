@@ -329,12 +329,12 @@ class Perceiver:
         preprocess_ms = (time.perf_counter() - t0) * 1000
         model_ms = queue_ms = 0.0
         parts: list[Outputs] = []
-        while True:
+        for _ in range(-(-prepared.rows // self.limits.chunk_parts)):  # the chunks input_chunks makes
             t0 = time.perf_counter()
             inputs = yield _Run(next, (chunks, None))
             preprocess_ms += (time.perf_counter() - t0) * 1000
             if inputs is None:
-                break
+                raise RuntimeError("input_chunks made fewer chunks than the frame's rows need")
             prediction = yield _Predict(inputs)
             if not all(np.isfinite(v).all() for v in prediction.outputs.values()):
                 raise FieldError("options", "the frame's values are outside the model's numeric range")
