@@ -21,6 +21,7 @@ response's status and body, as wrk-style tools do, so it takes little CPU from t
     python benchmarks/bench_service.py                      # short run
     python benchmarks/bench_service.py --duration 120       # the full check with a 2-minute soak
     python benchmarks/bench_service.py --encoding png npy   # p50 at c=1, frames/s at c=8: PNG beside .npy bodies
+    python benchmarks/bench_service.py --encoding npy npy-grey --server-args "--workers 2"
 """
 
 from __future__ import annotations
@@ -167,11 +168,17 @@ def encode_npy(arrays: dict[str, np.ndarray]) -> dict[str, bytes]:
     return out
 
 
-def compare_encodings(model: Path, encodings: list[str], per_level: int, client: str) -> None:
-    """p50 at concurrency 1 and frames/s at concurrency 8 for each body encoding, on one server."""
+def compare_encodings(model: Path, encodings: list[str], per_level: int, client: str, server_args: list[str]) -> None:
+    """p50 at concurrency 1 and frames/s at concurrency 8 for each body encoding, on one server. ``npy-grey``:
+    the frame as a grey camera's driver hands it over, (H, W) uint8 intensity and uint8 segments."""
     arrays = frame_arrays()
-    bodies = {"png": encode(arrays), "npy": encode_npy(arrays)}
-    with start_server(model, "--log-level", "warning") as server:
+    grey = {
+        "rgb": cv2.cvtColor(arrays["rgb"], cv2.COLOR_BGR2GRAY),
+        "depth": arrays["depth"],
+        "segments": arrays["segments"].astype(np.uint8),
+    }
+    bodies = {"png": encode(arrays), "npy": encode_npy(arrays), "npy-grey": encode_npy(grey)}
+    with start_server(model, "--log-level", "warning", *server_args) as server:
         proc, url = server.process, server.url
         print(
             f"\n{'encoding':>8} {'body KB':>8} {'c=1 p50 ms':>11} {'c=1 p99 ms':>11} {'c=8 frames/s':>13} "
@@ -388,7 +395,10 @@ def main() -> None:
         help="send this frame (PREFIX of PREFIX.rgb.png, PREFIX.depth.png, PREFIX.json) without a mask instead",
     )
     parser.add_argument(
-        "--encoding", nargs="+", choices=["png", "npy"], help="only compare these body encodings (c=1 and c=8)"
+        "--encoding",
+        nargs="+",
+        choices=["png", "npy", "npy-grey"],
+        help="only compare these body encodings (c=1 and c=8)",
     )
     args = parser.parse_args()
     # A SIGTERM (timeout, kill) unwinds through the finally blocks, so the servers started here stop too.
@@ -403,7 +413,7 @@ def main() -> None:
     else:
         print(f"model: {model}")
     if args.encoding:
-        compare_encodings(model, args.encoding, args.requests, args.client)
+        compare_encodings(model, args.encoding, args.requests, args.client, args.server_args.split())
         return
     if args.frame is not None:  # a frame sent without a mask: the service segments it (issue 14)
         files, options = frame_files(args.frame)
