@@ -269,7 +269,8 @@ def _join_floating(
     bottom edge in the image, nothing holds it up: within ``float_look_patches`` under each of its bottom patches
     there is no patch of another region or dropped fragment that is in front of it (it may hide what the region
     stands on), continues it, or lies at most ``float_hold_m`` (or the depth-jump threshold) behind it (a box it
-    overhangs); only no reading, support planes and the far background. Regions on the outline are left alone.
+    overhangs); only no reading, support planes and the far background. Regions on the outline below or beside them
+    are left alone (what holds them up may be out of view).
     A candle whose thin arm the sensor lost floats; the upper of two stacked boxes does not.
     """
     if params.float_join_m <= 0:
@@ -280,7 +281,11 @@ def _join_floating(
     height = grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
     order, starts = _groups(mapped, count)
     lowest = _region_extreme(height.ravel(), order, starts, np.minimum)
-    on_outline = np.bincount(mapped[outline], minlength=count + 1) > 0
+    # Cut by the image border below or beside it, what holds it up may be out of view; cut above, it still shows.
+    band = params.outline_band_px // params.patch_px
+    sides = outline.copy()
+    sides[:band] = False
+    on_outline = np.bincount(mapped[sides], minlength=count + 1) > 0
     floating = (np.nan_to_num(lowest, nan=-np.inf) > params.float_min_height_m) & ~on_outline
     floating[0] = False
     if not floating.any():

@@ -71,7 +71,7 @@ class SegmenterParams:
     #: patch of another region within ``float_look_patches`` below its bottom edge in the image that is nearer, or
     #: at most ``float_hold_m`` (or the depth-jump threshold) farther.
     float_min_height_m: float = 0.05
-    float_join_m: float = 0.1
+    float_join_m: float = 0.3
     float_reach_patches: int = 8
     float_look_patches: int = 3
     float_hold_m: float = 0.15
