@@ -137,7 +137,8 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     )
     app.state.service = state
     app.add_middleware(RequestMiddleware, metrics=state.metrics, max_body_bytes=settings.max_body_bytes)
-    app.add_middleware(AdmissionMiddleware, admission=state.admission)  # the outermost: refusals cost least
+    # The outermost: refusals cost least.
+    app.add_middleware(AdmissionMiddleware, admission=state.admission, max_body_bytes=settings.max_body_bytes)
     install_error_handlers(app)
     app.include_router(v1.router)
     app.include_router(v2.router)

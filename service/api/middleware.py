@@ -123,13 +123,16 @@ _ADMITTED = re.compile(r"^/v1/perceive$|^/v2/models/[^/]+/infer$")
 
 class AdmissionMiddleware:
     """Bounds the work endpoints with :class:`service.admission.Admission`, outside everything else so that a
-    refusal costs next to nothing: a 503 with ``Retry-After`` and ``Connection: close`` (the request body is
-    never read), counted in ``part_requests_refused_total`` and not logged one by one. Other endpoints
-    (health, metrics, docs) are never queued."""
+    refusal costs next to nothing: a 503 with ``Retry-After``, counted in ``part_requests_refused_total`` and not
+    logged one by one. The refused request's body is read and dropped (nothing parsed) so the connection stays
+    open for the client's retry, which costs both sides less than a new connection each time; a body longer
+    than ``max_body_bytes`` is not read but answered with ``Connection: close``. Other endpoints (health,
+    metrics, docs) are never queued."""
 
-    def __init__(self, app: ASGIApp, admission: Admission):
+    def __init__(self, app: ASGIApp, admission: Admission, max_body_bytes: int):
         self.app = app
         self.admission = admission
+        self.max_body_bytes = max_body_bytes
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] != "POST" or not _ADMITTED.match(scope["path"]):
@@ -139,16 +142,37 @@ class AdmissionMiddleware:
             async with self.admission.admit():
                 await self.app(scope, receive, send)
         except OverloadedError as exc:
-            await _refuse(exc, send)
+            await _refuse(exc, send, keep_alive=await _dropped_body(scope, receive, self.max_body_bytes))
 
 
-async def _refuse(exc: OverloadedError, send: Send) -> None:
+async def _dropped_body(scope: Scope, receive: Receive, limit: int) -> bool:
+    """Read the request body and drop it; False (reading nothing more) when it declares or passes ``limit``
+    bytes, or the client went away."""
+    try:
+        if int(Headers(scope=scope).get("content-length", "0")) > limit:
+            return False
+    except ValueError:
+        return False
+    received = 0
+    while True:
+        message = await receive()
+        if message["type"] != "http.request":
+            return False
+        received += len(message.get("body", b""))
+        if received > limit:
+            return False
+        if not message.get("more_body", False):
+            return True
+
+
+async def _refuse(exc: OverloadedError, send: Send, keep_alive: bool) -> None:
     body = json.dumps({"error": {"field": None, "message": exc.message}}).encode()
     headers = [
         (b"content-type", b"application/json"),
         (b"content-length", str(len(body)).encode()),
         (b"retry-after", str(max(1, round(exc.retry_after_s))).encode()),
-        (b"connection", b"close"),
     ]
+    if not keep_alive:
+        headers.append((b"connection", b"close"))
     await send({"type": "http.response.start", "status": 503, "headers": headers})
     await send({"type": "http.response.body", "body": body})
