@@ -80,14 +80,16 @@ class SegmenterParams:
     wall_max_behind_fraction: float = 0.02
     wall_behind_m: float = 0.1
     #: Table tops: a support plane within ``table_angle_deg`` of parallel to the first (largest) plane and at
-    #: least ``table_min_height_m`` nearer the camera is a raised surface. Its connected pieces of at least
+    #: least ``table_min_height_m`` nearer the camera is a raised surface (found with ``table_min_plane_fraction`` of
+    #: the valid patches, not ``min_extra_plane_fraction``, wherever it lies). Its connected pieces of at least
     #: ``table_min_area_m2`` (convex hull on the plane) still cut the objects standing on them off, but are
     #: objects themselves, with the fragments next to them that lie below (no more than ``table_above_m`` above)
     #: the top's own plane and within its footprint grown by ``table_margin_m`` for ``table_inside_fraction`` of
     #: their patches (legs, apron). Smaller pieces are no support; pieces linked to the floor are a fold of it.
     table_angle_deg: float = 10.0
+    table_min_plane_fraction: float = 0.01
     table_min_height_m: float = 0.2
-    table_min_area_m2: float = 0.1
+    table_min_area_m2: float = 0.25
     table_above_m: float = 0.03
     table_margin_m: float = 0.2
     table_inside_fraction: float = 0.5

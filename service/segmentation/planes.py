@@ -100,6 +100,8 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         if len(cells) < needed and not planes:
             break  # the best plane is too small: no support surface in view
         raised = bool(planes) and is_raised(normal, offset, planes[0], params)
+        if raised:
+            needed = params.table_min_plane_fraction * n_valid
         if (
             len(cells) < needed
             or (planes and not raised and not _reaches_outline(cells, outline))
