@@ -104,6 +104,40 @@ def test_objects_apart_are_separate_and_a_tilted_camera_at_any_height_finds_the_
     assert scores.found == 2 and scores.predicted == 2
 
 
+#: A table (a 1.0 x 0.6 m top 0.72 m high on four legs) with a box standing on its top.
+TABLE = [((-0.5, 2.0, 0.68), (0.5, 2.6, 0.72))] + [
+    ((x, y, 0.0), (x + 0.04, y + 0.04, 0.68)) for x in (-0.45, 0.41) for y in (2.05, 2.51)
+]
+BOX_ON_TABLE = ((-0.1, 2.2, 0.72), (0.1, 2.4, 0.9))
+
+
+def test_a_table_is_one_object_with_its_legs_and_what_stands_on_it_is_another():
+    depth, which = render([*TABLE, BOX_ON_TABLE])
+    seg = segment_frame(noisy(depth), INTR)
+    table = np.isin(which, range(1, len(TABLE) + 1)).astype(np.int32)
+    truth = table + 2 * (which == len(TABLE) + 1)
+    scores = score_objects(object_ids(seg.segments, seg.objects), truth)
+    assert scores.found == 2 and scores.predicted == 2, scores.summary()
+
+
+def test_a_wall_is_support_but_a_cupboard_front_with_floor_behind_it_is_an_object():
+    wall = ((-3.0, 3.5, 0.0), (3.0, 3.6, 3.0))
+    cupboard = ((-0.6, 2.0, 0.0), (0.6, 2.4, 1.6))  # its front fills much of the view, the floor shows beyond
+    depth, which = render([wall, cupboard], cam=camera(height=1.2, tilt_deg=20.0))
+    seg = segment_frame(noisy(depth), INTR)
+    scores = score_objects(object_ids(seg.segments, seg.objects), (which == 2).astype(np.int32))
+    assert scores.found == 1 and scores.predicted == 1, scores.summary()
+
+
+def test_a_part_floating_near_an_object_joins_it():
+    stem = ((-0.02, 2.2, 0.0), (0.02, 2.24, 0.5))
+    candle = ((0.08, 2.2, 0.45), (0.11, 2.23, 0.6))  # 6 cm from the stem, nothing under it (its arm not seen)
+    depth, which = render([stem, candle])
+    seg = segment_frame(noisy(depth), INTR)
+    scores = score_objects(object_ids(seg.segments, seg.objects), (which > 0).astype(np.int32))
+    assert scores.found == 1 and scores.predicted == 1, scores.summary()
+
+
 def test_a_frame_that_is_all_floor_has_no_objects():
     depth, _ = render([])
     seg = segment_frame(noisy(depth), INTR)

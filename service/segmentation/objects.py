@@ -236,14 +236,20 @@ def _join_occluded(
         return mapping
     plane_uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
 
+    # A host's footprint is that of the object it belongs to (a table top's front face stands for the whole table).
+    group_order, group_starts = _groups(np.take(mapping, labels), count)
+
     def footprint(k: int) -> np.ndarray:
         return plane_uv[order[starts[k] : starts[k + 1]]]
+
+    def group_footprint(k: int) -> np.ndarray:
+        return plane_uv[group_order[group_starts[mapping[k]] : group_starts[mapping[k] + 1]]]
 
     # Smallest fragments first, each to its largest qualifying host.
     for fragment, host, margin, share in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
         if mapping[fragment] != fragment:
             continue  # already joined
-        host_uv, fragment_uv = footprint(host), footprint(fragment)
+        host_uv, fragment_uv = group_footprint(host), footprint(fragment)
         # The share within the host's bounding box grown by the margin bounds the share within its hull.
         lo, hi = host_uv.min(axis=0) - margin, host_uv.max(axis=0) + margin
         in_box = np.mean(((fragment_uv >= lo) & (fragment_uv <= hi)).all(axis=1))
