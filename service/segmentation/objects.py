@@ -47,6 +47,7 @@ def find_objects(
     if count == 0:
         return 0, labels
     ids = labels.ravel()
+    groups = _groups(labels, count)  # each region's patches, for the rules below
     pixels = np.bincount(ids, weights=grid.pixel_count.ravel(), minlength=count + 1)
     # Fragments from min_part_px up may join an object (then count with it); the rest must be objects.
     keep = pixels >= min(params.min_part_px, params.min_object_px)
@@ -60,13 +61,14 @@ def find_objects(
         )
         keep &= ~(touches & (near_share > params.sliver_plane_fraction))
     if touches[keep].any() and params.sliver_width_px > 0:
-        keep &= ~(touches & (_thickness_px(labels, count, params.patch_px) < params.sliver_width_px))
+        keep &= ~(touches & (_thickness_px(labels, groups, params.patch_px) < params.sliver_width_px))
     mapping = np.where(keep, np.arange(count + 1), 0)
     if n_tops:
-        mapping = _join_below_tops(grid, labels, mapping, count - n_tops, [planes[k] for k in top_planes], params)
+        tops_of = [planes[k] for k in top_planes]
+        mapping = _join_below_tops(grid, labels, groups, mapping, count - n_tops, tops_of, params)
     if planes:
-        mapping = _join_occluded(grid, labels, mapping, pixels, planes[0], params)
-        mapping = _join_floating(grid, labels, mapping, support, outline, planes[0], params)
+        mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], params)
+        mapping = _join_floating(grid, labels, groups, mapping, support, outline, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
@@ -134,12 +136,17 @@ def _links_to(pieces: np.ndarray, other: np.ndarray, grid: PatchGrid, n: int, li
 
 
 def _join_below_tops(
-    grid: PatchGrid, labels: np.ndarray, mapping: np.ndarray, first_top: int, top_planes: list[Plane], params
+    grid: PatchGrid,
+    labels: np.ndarray,
+    groups: tuple[np.ndarray, np.ndarray],
+    mapping: np.ndarray,
+    first_top: int,
+    top_planes: list[Plane],
+    params,
 ) -> np.ndarray:
     """``mapping`` with the regions next to a table top (ids ``first_top + 1 ...``) that lie below it, within its
     footprint, mapped to it (legs, apron, the top's rim)."""
-    count = len(mapping) - 1
-    order, starts = _groups(labels, count)
+    order, starts = groups
     points = grid.points.reshape(-1, 3)
     for a, b in sorted(_neighbour_pairs(labels, 2)):
         fragment, top = (a, b) if b > first_top else (b, a)
@@ -174,12 +181,13 @@ def _groups(labels: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     return order, starts
 
 
-def _thickness_px(labels: np.ndarray, count: int, patch_px: int) -> np.ndarray:
-    """Per object id: twice its largest inscribed radius, pixels (from the distance transform)."""
+def _thickness_px(labels: np.ndarray, groups: tuple[np.ndarray, np.ndarray], patch_px: int) -> np.ndarray:
+    """Per object id: twice its largest inscribed radius, pixels (from the distance transform); ``groups`` from
+    :func:`_groups`."""
     padded = np.pad(labels, 1)
     distance = cv2.distanceTransform((padded > 0).astype(np.uint8), cv2.DIST_L2, 3)[1:-1, 1:-1].ravel()
-    order, starts = _groups(labels, count)
-    radius = np.zeros(count + 1)
+    order, starts = groups
+    radius = np.zeros(len(starts) - 1)
     nonempty = starts[1:-1] < starts[2:]
     radius[1:][nonempty] = np.maximum.reduceat(distance[order], starts[1:-1][nonempty])
     return 2.0 * radius * patch_px
@@ -202,14 +210,20 @@ def _neighbour_pairs(labels: np.ndarray, reach: int) -> set[tuple[int, int]]:
 
 
 def _join_occluded(
-    grid: PatchGrid, labels: np.ndarray, mapping: np.ndarray, pixels: np.ndarray, ground: Plane, params
+    grid: PatchGrid,
+    labels: np.ndarray,
+    groups: tuple[np.ndarray, np.ndarray],
+    mapping: np.ndarray,
+    pixels: np.ndarray,
+    ground: Plane,
+    params,
 ) -> np.ndarray:
     """``mapping`` with occlusion fragments mapped to the larger object in front of them."""
     count = len(mapping) - 1
     ids = labels.ravel()
     patches = np.bincount(ids, minlength=count + 1)
     depth = np.bincount(ids, weights=grid.points[..., 2].ravel(), minlength=count + 1) / np.maximum(patches, 1)
-    order, starts = _groups(labels, count)
+    order, starts = groups
     height = grid.points.reshape(-1, 3) @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
     top = _region_extreme(height, order, starts, np.maximum)  # how high each region reaches above the first plane
 
@@ -237,13 +251,11 @@ def _join_occluded(
     plane_uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
 
     # A host's footprint is that of the object it belongs to (a table top's front face stands for the whole table).
-    group_order, group_starts = _groups(np.take(mapping, labels), count)
-
     def footprint(k: int) -> np.ndarray:
         return plane_uv[order[starts[k] : starts[k + 1]]]
 
     def group_footprint(k: int) -> np.ndarray:
-        return plane_uv[group_order[group_starts[mapping[k]] : group_starts[mapping[k] + 1]]]
+        return plane_uv[_object_cells(groups, mapping, mapping[k])]
 
     # Smallest fragments first, each to its largest qualifying host.
     for fragment, host, margin, share in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
@@ -263,6 +275,7 @@ def _join_occluded(
 def _join_floating(
     grid: PatchGrid,
     labels: np.ndarray,
+    groups: tuple[np.ndarray, np.ndarray],
     mapping: np.ndarray,
     support: np.ndarray,
     outline: np.ndarray,
@@ -285,8 +298,12 @@ def _join_floating(
     count = len(mapping) - 1
     # Cheap tests first: off the outline and its lowest patch above the first plane.
     height = grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
-    order, starts = _groups(mapped, count)
-    lowest = _region_extreme(height.ravel(), order, starts, np.minimum)
+    order, starts = groups
+    lowest = np.full(count + 1, np.inf, dtype=np.float32)  # per object, from its regions' lowest patches
+    np.minimum.at(
+        lowest, mapping, np.nan_to_num(_region_extreme(height.ravel(), order, starts, np.minimum), nan=np.inf)
+    )
+    lowest[~np.isfinite(lowest)] = np.nan
     # Cut by the image border below or beside it, what holds it up may be out of view; cut above, it still shows.
     band = params.outline_band_px // params.patch_px
     sides = outline.copy()
@@ -314,10 +331,10 @@ def _join_floating(
     if not floating.any():
         return mapping
     points = grid.points.reshape(-1, 3)
-    sizes = starts[1:] - starts[:-1]
+    sizes = np.bincount(mapping, weights=starts[1:] - starts[:-1], minlength=count + 1)
     reach, cols = params.float_reach_patches, mapped.shape[1]
     for k in sorted(np.flatnonzero(floating), key=lambda k: sizes[k]):
-        cells = order[starts[k] : starts[k + 1]]
+        cells = _object_cells(groups, mapping, k)
         r, c = cells // cols, cells % cols
         window = mapped[max(r.min() - reach, 0) : r.max() + reach + 1, max(c.min() - reach, 0) : c.max() + reach + 1]
         best, best_d = 0, params.float_join_m
@@ -325,13 +342,21 @@ def _join_floating(
         for other in np.unique(window):
             if other == 0 or other == k:
                 continue
-            theirs = points[order[starts[other] : starts[other + 1]]][::2]
+            theirs = points[_object_cells(groups, mapping, other)][::2]
+            if len(theirs) == 0:
+                continue  # joined into another object meanwhile
             d = float(np.sqrt(((mine[:, None, :] - theirs[None, :, :]) ** 2).sum(axis=2).min()))
             if d < best_d:
                 best, best_d = int(other), d
         if best:
             mapping[mapping == k] = mapping[best] if mapping[best] else best
     return mapping
+
+
+def _object_cells(groups: tuple[np.ndarray, np.ndarray], mapping: np.ndarray, k: int) -> np.ndarray:
+    """Flat patch indices of the regions that ``mapping`` maps to object ``k`` (``groups`` from :func:`_groups`)."""
+    order, starts = groups
+    return np.concatenate([order[starts[r] : starts[r + 1]] for r in np.flatnonzero(mapping == k)] + [order[:0]])
 
 
 def _region_extreme(values: np.ndarray, order: np.ndarray, starts: np.ndarray, ufunc) -> np.ndarray:
