@@ -8,7 +8,9 @@ Rules for what is not an object (sizes in full-resolution pixels):
 Fragments split off an object by occlusion (back legs behind a seat, a stem under an overhang) join the
 object in front of them when they are near it in the image, behind it, not much larger, and their footprint
 on the support plane lies within the object's footprint grown by ``join_margin_m``: a desk behind a chair
-does not stand within the chair's footprint, the chair's own back legs do.
+does not stand within the chair's footprint, the chair's own back legs do. Fragments that reach no higher than
+their neighbour join it, whatever their size, when their footprint lies within its footprint grown by
+``join_below_margin_m``, and, if behind it, when they reach at least ``join_below_behind_m`` less high.
 
 Table tops (raised planes, ``planes.is_raised``) are support for what stands on them, and objects themselves
 (tables are objects): each connected piece of at least ``table_min_area_m2`` becomes a region, and the regions
@@ -236,15 +238,13 @@ def _join_occluded(
     for a, b in _neighbour_pairs(labels, 2):
         if mapping[a] and mapping[b]:
             for fragment, host in ((a, b), (b, a)):
-                # The one behind may be occluded, if not larger; the one below may hang from an overhang (a top
-                # seen edge-on, of any size: the table's margin).
-                if depth[fragment] > depth[host]:
-                    if (
-                        pixels[fragment] <= params.join_max_size_ratio * pixels[host]
-                        and pixels[host] >= params.min_object_px
-                    ):
-                        candidates.append((fragment, host, params.join_margin_m, params.join_inside_fraction))
-                elif under(fragment, host):
+                # The one behind may be occluded, if not larger; one that reaches no higher may hang from an
+                # overhang (a top seen edge-on, of any size), behind it only when clearly lower (far legs).
+                behind = depth[fragment] > depth[host]
+                small = pixels[fragment] <= params.join_max_size_ratio * pixels[host]
+                if behind and small and pixels[host] >= params.min_object_px:
+                    candidates.append((fragment, host, params.join_margin_m, params.join_inside_fraction))
+                if under(fragment, host) and (not behind or top[fragment] <= top[host] - params.join_below_behind_m):
                     candidates.append((fragment, host, params.join_below_margin_m, params.join_inside_fraction))
     if not candidates:
         return mapping

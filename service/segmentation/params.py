@@ -62,9 +62,11 @@ class SegmenterParams:
     join_max_size_ratio: float = 1.0
     #: ... and, not behind it, whatever its size, when it reaches no higher above the first plane than the object
     #: (highest patches, within ``join_below_m``) and its footprint lies within the object's grown by
-    #: ``join_below_margin_m`` (a leg under a table top seen edge-on, a stem under a shade).
+    #: ``join_below_margin_m`` (a leg under a table top seen edge-on, a stem under a shade); behind it, when it
+    #: reaches at least ``join_below_behind_m`` less high (an animal's far legs, a chair's base behind its seat).
     join_below_m: float = 0.0
     join_below_margin_m: float = 0.08
+    join_below_behind_m: float = 0.08
     #: A region floating above the first plane by more than ``float_min_height_m`` with nothing under it joins the
     #: nearest region (3-D distance between patches) within ``float_join_m`` among those within
     #: ``float_reach_patches`` in the image (0 = off): a candle whose thin arm the sensor lost. Nothing under it: no
