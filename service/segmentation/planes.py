@@ -67,7 +67,9 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
     loose = np.flatnonzero((grid.valid & ~grid.has_normal).reshape(-1))
     points, normals = grid.points.reshape(-1, 3)[index], grid.normals.reshape(-1, 3)[index]
     loose_points = grid.points.reshape(-1, 3)[loose]
-    all_points = grid.points.reshape(-1, 3)[grid.valid.reshape(-1)][:: max(n_valid // _SAMPLE, 1)]
+    # An even sample of about _SAMPLE valid patches (for what lies behind a wall).
+    step = max(grid.valid.size // _SAMPLE, 1)
+    all_points = grid.points.reshape(-1, 3)[::step][grid.valid.reshape(-1)[::step]]
     a, b = np.float32(params.plane_distance_a_m), np.float32(params.plane_distance_b_per_m)
     tolerance = a + b * points[:, 2] ** 2
     loose_tolerance = a + b * loose_points[:, 2] ** 2
@@ -130,7 +132,7 @@ def is_raised(normal, offset: float, ground: Plane, params: SegmenterParams) -> 
 
 def _share_behind(points: np.ndarray, normal: np.ndarray, offset, params: SegmenterParams) -> float:
     """Share of ``points`` (a sample of the valid patches) more than ``wall_behind_m`` behind the plane."""
-    return float(np.mean(points @ normal + offset < -params.wall_behind_m))
+    return float(np.mean(points @ normal + offset < -params.wall_behind_m)) if len(points) else 0.0
 
 
 def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> np.ndarray:
