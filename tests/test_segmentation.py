@@ -120,6 +120,15 @@ def test_a_table_is_one_object_with_its_legs_and_what_stands_on_it_is_another():
     assert scores.found == 2 and scores.predicted == 2, scores.summary()
 
 
+def test_legs_under_a_top_out_of_view_are_one_object():
+    cam = camera(height=0.5, tilt_deg=30.0)  # the image's upper edge cuts the legs 0.3 m above the floor
+    depth, which = render(TABLE, cam=cam)
+    assert not (which == 1).any()  # the top is out of view
+    seg = segment_frame(noisy(depth), INTR)
+    scores = score_objects(object_ids(seg.segments, seg.objects), (which > 0).astype(np.int32))
+    assert scores.found == 1 and scores.predicted == 1, scores.summary()
+
+
 def test_a_wall_is_support_but_a_cupboard_front_with_floor_behind_it_is_an_object():
     wall = ((-3.0, 3.5, 0.0), (3.0, 3.6, 3.0))
     cupboard = ((-0.6, 2.0, 0.0), (0.6, 2.4, 1.6))  # its front fills much of the view, the floor shows beyond

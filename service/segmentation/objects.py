@@ -71,6 +71,7 @@ def find_objects(
     if planes:
         mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], params)
         mapping = _join_floating(grid, labels, groups, mapping, support, outline, planes[0], params)
+        mapping = _join_cut_legs(grid, groups, mapping, outline, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
@@ -350,6 +351,42 @@ def _join_floating(
                 best, best_d = int(other), d
         if best:
             mapping[mapping == k] = mapping[best] if mapping[best] else best
+    return mapping
+
+
+def _join_cut_legs(
+    grid: PatchGrid,
+    groups: tuple[np.ndarray, np.ndarray],
+    mapping: np.ndarray,
+    outline: np.ndarray,
+    ground: Plane,
+    params: SegmenterParams,
+) -> np.ndarray:
+    """``mapping`` with legs whose top the image's upper edge cuts off joined into one object: objects touching the
+    outline's top band, standing on the first plane (lowest patch within ``float_min_height_m`` of it), with a
+    footprint (convex hull on the plane) under ``legs_max_area_m2``, their footprints' centres within
+    ``legs_join_m`` of each other (a table's or a chair's legs under a top or seat out of view; 0 = off)."""
+    if params.legs_join_m <= 0:
+        return mapping
+    band = params.outline_band_px // params.patch_px
+    top_band = np.zeros(outline.shape, dtype=bool)
+    top_band[:band] = outline[:band]
+    top_band = top_band.ravel()
+    height = (grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)).ravel()
+    uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
+    legs = []
+    for k in np.unique(mapping):
+        if k == 0:
+            continue
+        cells = _object_cells(groups, mapping, k)
+        if len(cells) < 3 or not top_band[cells].any() or height[cells].min() > params.float_min_height_m:
+            continue
+        if cv2.contourArea(cv2.convexHull(uv[cells])) <= params.legs_max_area_m2:
+            legs.append((k, uv[cells].mean(axis=0)))
+    for i, (leg, centre) in enumerate(legs):
+        for other, other_centre in legs[:i]:
+            if np.linalg.norm(centre - other_centre) < params.legs_join_m and mapping[leg] != mapping[other]:
+                mapping[mapping == mapping[leg]] = mapping[other]
     return mapping
 
 

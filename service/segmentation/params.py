@@ -77,6 +77,11 @@ class SegmenterParams:
     float_reach_patches: int = 8
     float_look_patches: int = 3
     float_hold_m: float = 0.15
+    #: Legs cut off at the top by the image's upper edge, standing on the first plane, each with a footprint under
+    #: ``legs_max_area_m2``, whose footprints' centres lie within ``legs_join_m`` of each other are one object
+    #: (a table's legs under a top out of view; 0 = off).
+    legs_join_m: float = 1.0
+    legs_max_area_m2: float = 0.01
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02
