@@ -14,7 +14,8 @@ their neighbour join it, whatever their size, when their footprint lies within i
 
 Table tops (raised planes, ``planes.is_raised``) are support for what stands on them, and objects themselves
 (tables are objects): each connected piece of at least ``table_min_area_m2`` becomes a region, and the regions
-next to it that lie below it and within its footprint (legs, apron) join it. A piece linked to the floor along
+next to it that lie below it and within its footprint (legs, apron) join it; what stands on a top joins no table
+by the occlusion rules either. A piece linked to the floor along
 its border is a fold of the floor, not a top: support.
 """
 
@@ -69,7 +70,7 @@ def find_objects(
         tops_of = [planes[k] for k in top_planes]
         mapping = _join_below_tops(grid, labels, groups, mapping, count - n_tops, tops_of, params)
     if planes:
-        mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], params)
+        mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], count - n_tops, params)
         mapping = _join_floating(grid, labels, groups, mapping, support, outline, planes[0], params)
         mapping = _join_cut_legs(grid, groups, mapping, outline, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
@@ -219,6 +220,7 @@ def _join_occluded(
     mapping: np.ndarray,
     pixels: np.ndarray,
     ground: Plane,
+    first_top: int,
     params,
 ) -> np.ndarray:
     """``mapping`` with occlusion fragments mapped to the larger object in front of them."""
@@ -259,9 +261,25 @@ def _join_occluded(
         return plane_uv[_object_cells(groups, mapping, mapping[k])]
 
     # Smallest fragments first, each to its largest qualifying host.
+    top_planes: dict[int, tuple] = {}
+    points = grid.points.reshape(-1, 3)
+
+    def stands_on_top(fragment: int, host: int) -> bool:
+        """Whether ``fragment`` stands on a table top of the object ``host`` belongs to (a cup, not a leg)."""
+        for top in np.flatnonzero(mapping[first_top + 1 :] == mapping[host]) + first_top + 1:
+            if top not in top_planes:
+                top_planes[top] = fit_plane(points[order[starts[top] : starts[top + 1]]])
+            normal, offset = top_planes[top]
+            height = points[order[starts[fragment] : starts[fragment + 1]]] @ normal + offset
+            if np.quantile(height, 0.8) > params.table_above_m:
+                return True
+        return False
+
     for fragment, host, margin, share in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
         if mapping[fragment] != fragment:
             continue  # already joined
+        if stands_on_top(fragment, host):
+            continue
         host_uv, fragment_uv = group_footprint(host), footprint(fragment)
         # The share within the host's bounding box grown by the margin bounds the share within its hull.
         lo, hi = host_uv.min(axis=0) - margin, host_uv.max(axis=0) + margin
