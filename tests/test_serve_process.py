@@ -3,6 +3,7 @@ metrics summed over several workers."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -10,6 +11,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 import httpx
 import pytest
@@ -101,3 +103,20 @@ def test_metrics_are_summed_over_workers(tiny_model_path):
     assert len(by_worker) == 2 and sum(by_worker.values()) == 40, by_worker  # both workers served some
     assert _sample(text, "part_http_requests_total", endpoint="/v1/health/live", status="200") == 40, text
     assert _sample(text, "part_http_requests_in_flight") == 1  # the /metrics request itself
+
+
+def _group(pgid: int) -> list[int]:
+    """Live processes of a process group (zombies left out), from /proc."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        with contextlib.suppress(OSError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[2]) == pgid and fields[0] != "Z":
+                found.append(int(stat.parent.name))
+    return found
+
+
+def test_stopping_a_server_with_workers_leaves_no_process_behind(tiny_model_path):
+    with _start(tiny_model_path, "--workers", "2") as started:
+        assert len(_group(started.process.pid)) >= 3  # the supervisor and its two workers
+    assert _group(started.process.pid) == []

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
 import socket
 import subprocess
 import sys
@@ -33,9 +34,14 @@ class LocalServer:
     url: str
 
     def stop(self, timeout_s: float = 10.0) -> None:
-        """Kill the process if it still runs and wait for it."""
-        if self.process.poll() is None:
-            self.process.kill()
+        """Stop the server and every process it started (``--workers N`` forks workers): SIGTERM to its
+        process group, then SIGKILL to whatever of the group is left after ``timeout_s``; wait for it."""
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.process.pid, signal.SIGTERM)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.process.wait(timeout_s)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(self.process.pid, signal.SIGKILL)
         self.process.wait(timeout_s)
 
 
@@ -70,7 +76,7 @@ def start_server(
     port = free_port()
     environ = {k: v for k, v in os.environ.items() if k != MULTIPROC_DIR_ENV} | dict(env or {})
     cmd = [sys.executable, "-m", "service.api.cli", "--port", str(port), "--model", str(model), *flags]
-    process = subprocess.Popen(cmd, env=environ, stderr=stderr, text=True)
+    process = subprocess.Popen(cmd, env=environ, stderr=stderr, text=True, start_new_session=True)
     server = LocalServer(process, f"http://127.0.0.1:{port}")
     try:
         wait_until_ready(server.url, process, timeout_s)
