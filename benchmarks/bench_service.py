@@ -216,7 +216,11 @@ class RawConnection:
 
     async def post(self) -> tuple[int, dict[str, str]]:
         """Send the request; the response's status and headers (lower-case names). A response that says
-        ``Connection: close`` closes this connection (the next post opens a new one)."""
+        ``Connection: close`` closes this connection, and one the server closed while it was idle (its
+        keep-alive timeout, e.g. during a long ``Retry-After``) is not reused, as a client's connection pool
+        does: the next post opens a new one."""
+        if self.reader is not None and self.reader.at_eof():
+            await self.close()
         if self.writer is None:
             self.reader, self.writer = await asyncio.open_connection(self.host, self.port)
         self.writer.write(self.request)
