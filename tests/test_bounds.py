@@ -169,10 +169,10 @@ async def test_a_refused_request_keeps_its_connection_unless_its_body_is_too_lon
     settings = Settings(model=tiny_model_path, max_in_flight=1, max_queue=0, max_body_mb=1)
     app = create_app(settings, model=PartModel(tiny_model_path, intra_op_threads=1))
     transport = httpx.ASGITransport(app=app)
-    async with httpx.AsyncClient(transport=transport, base_url="http://test") as client:
-        async with app.state.service.admission.admit():
-            small = await client.post("/v1/perceive", **multipart(encode_frame(synthetic_frame(64, 64))))
-            large = await client.post("/v1/perceive", content=b"x" * (settings.max_body_bytes + 1))
+    client = httpx.AsyncClient(transport=transport, base_url="http://test")
+    async with client, app.state.service.admission.admit():
+        small = await client.post("/v1/perceive", **multipart(encode_frame(synthetic_frame(64, 64))))
+        large = await client.post("/v1/perceive", content=b"x" * (settings.max_body_bytes + 1))
     assert small.status_code == large.status_code == 503
     assert "connection" not in small.headers  # the body was read and dropped: the connection serves the retry
     assert large.headers["connection"] == "close"  # too long to read: the connection is closed instead
