@@ -144,3 +144,29 @@ def test_dark_surfaces_drop_out_and_correlated_noise_is_smooth():
     assert neighbour_corr(a) > 0.8 > 0.2 > neighbour_corr(independent)
     faded = apply_noise(depth, 2, replace(correlated, correlated_fade_m=(0.8, 1.2))).astype(np.float64)
     assert neighbour_corr(faded) < 0.2  # 1.5 m is beyond the fade: independent noise only
+
+
+def test_grazing_readings_are_dropped_only_beside_depth_edges():
+    from dataclasses import replace
+
+    from training.kinect import structured_light
+
+    sl = structured_light()
+    b = sl.edge_band_px
+    only_dropouts = replace(sl, axial_noise=False, quantise=False, lateral_sigma_px=0.0, projector_shadows=False)
+    z = np.full((80, 120), 2.0)
+    z[30:50, 40:80] = 1.0  # a near box in front of a plane
+    depth = np.rint(z * 1000).astype(np.uint16)
+    # every pixel seen between the edge cut-off and the global one: steep, yet kept on a plane away from edges
+    angle = (sl.edge_grazing_angle_deg + sl.grazing_angle_deg) / 2
+    steep = np.full(z.shape, np.cos(np.radians(angle)), np.float32)
+    out = apply_noise(depth, 0, only_dropouts, cos_incidence=steep)
+    rim = np.zeros(z.shape, bool)
+    rim[30:50, 40:80] = True
+    rim[30 + b : 50 - b, 40 + b : 80 - b] = False  # the box's outer b pixels: the near side of its edges
+    assert np.all(out[rim] == 0) and np.array_equal(out[~rim], depth[~rim])
+    assert out[40, 60] == 1000 and out[40, 39] == 2000  # the box's inside and the plane right beside it
+    # the same incidence without the edge rule, or shallower than the edge cut-off, keeps every reading
+    assert np.array_equal(apply_noise(depth, 0, replace(only_dropouts, edge_grazing_angle_deg=None), steep), depth)
+    shallow = np.full(z.shape, np.cos(np.radians(sl.edge_grazing_angle_deg - 5)), np.float32)
+    assert np.array_equal(apply_noise(depth, 0, only_dropouts, cos_incidence=shallow), depth)

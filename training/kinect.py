@@ -28,6 +28,10 @@ its bytes; :func:`structured_light` returns them switched on, fitted to real fra
   correlates neighbouring errors; with ``correlated_fade_m`` the share falls linearly to 0 between the two
   depths; ``axial_quadratic`` replaces Nguyen's 0.0019 m^-1.
 - Shadow fill: the outer ``shadow_fill_px`` pixels of each shadow run (away from the occluder) keep a reading.
+- Edge grazing dropout: no reading on the near side of a depth edge (a clean depth more than 4% farther within
+  ``edge_band_px`` pixels) where the view ray meets the surface more steeply than
+  ``edge_grazing_angle_deg`` (needs ``cos_incidence``): the projected pattern is lost where a surface turns away
+  from the camera at a silhouette, while planes away from edges keep readings up to ``grazing_angle_deg``.
 - Edge mixing: each pixel next to a depth jump (``> 0.04 z`` to a horizontal neighbour) reads a depth
   between its own and the neighbour's with probability ``edge_mixing`` (flying pixels).
 
@@ -74,6 +78,9 @@ class KinectNoise:
     shadow_fill_px: int = 0
     dark_grey: float = 50.0
     dark_dropout: float = 0.0
+    #: Incidence angle (degrees) above which readings within ``edge_band_px`` of a depth edge are lost; None: off.
+    edge_grazing_angle_deg: float | None = None
+    edge_band_px: int = 0
     edge_mixing: float = 0.0
 
 
@@ -87,6 +94,8 @@ STRUCTURED_LIGHT_FIELDS: tuple[str, ...] = (
     "shadow_fill_px",
     "dark_grey",
     "dark_dropout",
+    "edge_grazing_angle_deg",
+    "edge_band_px",
     "edge_mixing",
 )
 
@@ -106,6 +115,15 @@ def structured_light() -> KinectNoise:
     < 50) 9.4% (7.9%, ``dark_dropout``). Flying pixels at depth edges 0.83% (7.5% with ``edge_mixing`` 0):
     the synthetic share comes from the rendered geometry (thin and slanted parts beside edges), not the
     sensor, so edge mixing stays off; it cannot reach the real figure with mOSD's boxes and cylinders.
+
+    Edge grazing dropout (``edge_grazing_angle_deg`` 70, ``edge_band_px`` 3), fitted on like geometry
+    (models/realism/flying-like-geometry.md: mOSD object/table edges against room distractor/floor edges at
+    0.7-1.0 m): flying share over 10-30 cm jumps 0.14% real (1.85% without, 0.07% with), 4-10 cm 2.3% (23%,
+    15%); on the single-object frames 7.5% -> 5.7% (55 degrees: 5.2%, steeper cut-offs shrink the edge set
+    faster than the flying readings). It takes the silhouette pixels out of ``segments.png``, so the missing
+    band left / right of objects of ``part-train realism`` reads 59.2 / 51.2%; with object masks that keep
+    pixels without depth (as the real truth masks do) 46.0 / 32.1%. With it on, missing depth in the ROI and on
+    dark pixels read 2.07% (real 2.27%) and 9.0%; the other figures above move by at most 0.03.
     """
     return KinectNoise(
         axial_quadratic=0.0031,
@@ -116,6 +134,8 @@ def structured_light() -> KinectNoise:
         shadow_fill_px=1,
         dark_grey=50.0,
         dark_dropout=0.3,
+        edge_grazing_angle_deg=70.0,
+        edge_band_px=3,
     )
 
 
@@ -198,6 +218,14 @@ def _fill_shadow_ends(shadow: np.ndarray, fill_px: int) -> np.ndarray:
     return kept
 
 
+def near_side_of_edges(z: np.ndarray, band_px: int) -> np.ndarray:
+    """(H, W) bool: readings of ``z`` (metres, 0 = none) on the near side of a depth edge, i.e. with a reading
+    more than 4% farther within ``band_px`` pixels (square neighbourhood)."""
+    kernel = np.ones((2 * band_px + 1, 2 * band_px + 1), np.uint8)
+    farthest = cv2.dilate(z.astype(np.float32, copy=False), kernel)
+    return (z > 0) & (farthest > np.float32(1.04) * z)
+
+
 def _mix_edges(z: np.ndarray, rng: np.random.Generator, probability: float) -> np.ndarray:
     """``z`` (metres, 0 = none) with each pixel beside a horizontal depth jump read, with ``probability``,
     at a uniform mix of its depth and the neighbour's across the jump."""
@@ -248,6 +276,9 @@ def apply_noise(
             missing |= _fill_shadow_ends(projector_shadow(clean[:, ::-1], offset, noise.focal_px), fill)[:, ::-1]
     if noise.grazing_angle_deg is not None and cos_incidence is not None:
         missing |= cos_incidence < np.cos(np.radians(noise.grazing_angle_deg))
+    if noise.edge_grazing_angle_deg is not None and cos_incidence is not None:
+        steep = cos_incidence < np.cos(np.radians(noise.edge_grazing_angle_deg))
+        missing |= steep & near_side_of_edges(z, noise.edge_band_px)
     if noise.dark_dropout > 0 and intensity is not None:
         darkness = np.clip(1.0 - intensity.astype(np.float32) / np.float32(noise.dark_grey), 0.0, 1.0)
         missing |= extra.random((h, w), dtype=np.float32) < noise.dark_dropout * darkness
