@@ -42,7 +42,7 @@ format: $(VENV)/.dev
 
 ## Regenerate the committed OpenAPI document
 openapi: $(VENV)/.runtime
-	$(BIN)/part-serve openapi --out openapi/openapi.json
+	$(BIN)/part-serve openapi openapi/openapi.json
 
 ## Five-minute training: 1,000 scenes, 3 minutes of training, export and evaluation in runs/quick
 .PHONY: quick-model

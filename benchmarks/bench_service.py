@@ -257,7 +257,7 @@ async def load(
     ``raw`` or the ``httpx`` load generator. Latencies are of answered (200) requests; ``refused`` counts 503s
     (``refused_with_retry_after`` those with the header); ``goodput`` is 200s a second; with the server's
     ``pid``, ``peak_rss`` is its largest RSS (MB) during the level. ``honour_retry_after``: a refused worker
-    waits the ``Retry-After`` seconds before its next request, as the project's clients do (otherwise it
+    waits ``Retry-After-Ms`` (else ``Retry-After``) before its next request, as the project's clients do (otherwise it
     sends again at once, the worst case)."""
     latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0}
     peak = [0.0]
@@ -286,7 +286,9 @@ async def load(
                 elif status == 503:
                     counts["refused"] += 1
                     counts["retry_after"] += "retry-after" in headers
-                    if honour_retry_after and "retry-after" in headers:
+                    if honour_retry_after and "retry-after-ms" in headers:
+                        await asyncio.sleep(float(headers["retry-after-ms"]) / 1000)
+                    elif honour_retry_after and "retry-after" in headers:
                         await asyncio.sleep(float(headers["retry-after"]))
                 else:
                     counts["errors"] += 1
@@ -390,7 +392,8 @@ def main() -> None:
     parser.add_argument(
         "--honour-retry-after",
         action="store_true",
-        help="refused workers wait Retry-After before sending again (as the Python client and part-batch do)",
+        help="refused workers wait Retry-After-Ms (else Retry-After) before sending again (as the Python client and "
+        "part-batch do)",
     )
     parser.add_argument(
         "--frame",

@@ -8,7 +8,9 @@ overload some clients get a fast "busy, retry" and the rest fresh answers.
 
 The ``Retry-After`` each refused client gets is its turn in a virtual queue, as a web waiting room
 estimates a wait from its position and the measured throughput: refused clients are given return times
-one service interval (1 / requests completed a second) apart, after the ones refused before them. Clients
+one service interval (1 / requests completed a second) apart, after the ones refused before them and the
+requests already in the queue (``Retry-After-Ms`` carries the turn to the millisecond, ``Retry-After`` in whole
+seconds, rounded up). Clients
 that honour it come back about when a place is free instead of all at once a second later, so the server
 spends its CPU on answers, not on refusing the same clients again and again.
 """
@@ -64,13 +66,13 @@ class Admission:
         return (len(recent) - 1) / (recent[-1] - recent[0])
 
     def retry_after_s(self, now: float | None = None) -> float:
-        """The wait given to the client refused now (seconds, at least 1, the header's unit): one service
-        interval after the turn of the client refused before it, capped at ``max_retry_after_s``. Each call
-        takes a turn."""
+        """The wait given to the client refused now (seconds): one service interval after the turn of the client
+        refused before it, and no sooner than the requests in flight and waiting now are done; capped at
+        ``max_retry_after_s``. Each call takes a turn."""
         now = time.perf_counter() if now is None else now
         rate = self.throughput(now)
         interval = 1.0 / rate if rate else 1.0 / self.max_in_flight
-        turn = max(self._next_return + interval, now + 1.0)
+        turn = max(self._next_return, now + (self.in_flight + self.waiting) * interval) + interval
         self._next_return = min(turn, now + self.max_retry_after_s)
         return self._next_return - now
 

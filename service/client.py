@@ -9,7 +9,7 @@ and segment arrays must be uint16 or uint8). Intrinsics are pixels, ``depth_scal
 
 Failures raise :class:`PerceptionError` carrying the HTTP status and the server's ``field`` and ``message``.
 Connection errors, timeouts and 502/503/504 answers are retried ``retries`` times with exponential backoff
-(``backoff * 2**attempt`` seconds, or the server's ``Retry-After`` when it sends one, capped at
+(``backoff * 2**attempt`` seconds, or the server's ``Retry-After-Ms`` or ``Retry-After`` when it sends one, capped at
 :data:`MAX_RETRY_AFTER_S`); when they persist, :class:`ServiceUnavailable` is raised. Other answers (4xx: the
 request is wrong; 500: a server bug) are raised at once, never retried. Perception is a pure function of the
 request, so retrying a POST is safe.
@@ -199,11 +199,13 @@ class _Exchange:
         return result
 
     def _delay(self, attempt: int, response: httpx.Response | None) -> float:
-        if response is not None and "retry-after" in response.headers:
-            try:
-                return min(max(float(response.headers["retry-after"]), 0.0), MAX_RETRY_AFTER_S)
-            except ValueError:
-                pass  # an HTTP date: fall back to the exponential delay
+        if response is not None:
+            for header, unit in (("retry-after-ms", 1000.0), ("retry-after", 1.0)):
+                if header in response.headers:
+                    try:
+                        return min(max(float(response.headers[header]) / unit, 0.0), MAX_RETRY_AFTER_S)
+                    except ValueError:
+                        continue  # an HTTP date: the next header, or the exponential delay
         return self.backoff * 2**attempt
 
     @staticmethod

@@ -8,6 +8,8 @@ carries the server's status). The HTTP layer answers ``{"error": {"field", "mess
 
 from __future__ import annotations
 
+import math
+
 
 class FieldError(ValueError):
     """Bad input. ``field``: the request field at fault as a dotted path (``"depth"``, ``"options.fx"``),
@@ -39,3 +41,12 @@ class OverloadedError(FieldError):
     def __init__(self, message: str, retry_after_s: float = 1.0):
         super().__init__(None, message)
         self.retry_after_s = retry_after_s
+
+    def retry_headers(self) -> dict[str, str]:
+        """``Retry-After`` (whole seconds, at least 1, rounded up: HTTP's unit) and ``Retry-After-Ms`` (the wait
+        in milliseconds, as Azure's and OpenAI's services send it, for clients that can wait less than a second
+        or between whole seconds)."""
+        return {
+            "Retry-After": str(max(1, math.ceil(self.retry_after_s))),
+            "Retry-After-Ms": str(max(1, round(self.retry_after_s * 1000))),
+        }

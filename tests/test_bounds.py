@@ -123,15 +123,24 @@ def test_refused_clients_get_turns_one_service_interval_apart():
     gate = Admission(max_in_flight=2, max_queue=0, timeout_ms=100, max_retry_after_s=3.0)
     gate._completed.extend([10.0 + k / 50 for k in range(50)])  # 50 requests a second just completed
     assert gate.throughput(now=11.0) == pytest.approx(50)
+    gate.in_flight = 2  # the two places are taken: the first turn comes after them
     waits = [gate.retry_after_s(now=11.0) for _ in range(5)]
-    assert waits[0] == pytest.approx(1.0)  # the header's least wait
+    assert waits[0] == pytest.approx(0.06)
     assert np.diff(waits) == pytest.approx([0.02] * 4)  # each one service interval behind the one before
-    assert gate.retry_after_s(now=11.05) == pytest.approx(1.05)  # the turns already given still count
-    assert gate.retry_after_s(now=13.0) == pytest.approx(1.0)  # and lapse once past
+    assert gate.retry_after_s(now=11.05) == pytest.approx(0.11)  # the turns already given still count
+    assert gate.retry_after_s(now=13.0) == pytest.approx(0.06)  # and lapse once past
     assert max(gate.retry_after_s(now=12.0) for _ in range(500)) == pytest.approx(3.0)  # capped
     assert gate.throughput(now=30.0) is None  # completions older than the horizon say nothing
-    gate.retry_after_s(now=100.0)
-    assert gate.retry_after_s(now=100.0) == pytest.approx(1.5)  # no rate yet: 1 / max_in_flight apart
+    # No rate yet: turns 1 / max_in_flight apart, after the two in flight.
+    assert [gate.retry_after_s(now=100.0) for _ in range(2)] == pytest.approx([1.5, 2.0])
+
+
+def test_the_wait_goes_out_in_seconds_rounded_up_and_in_milliseconds():
+    assert OverloadedError("busy", retry_after_s=0.0614).retry_headers() == {
+        "Retry-After": "1",
+        "Retry-After-Ms": "61",
+    }
+    assert OverloadedError("busy", retry_after_s=2.2).retry_headers()["Retry-After"] == "3"
 
 
 async def _enter(gate: Admission) -> None:
@@ -156,7 +165,7 @@ async def test_full_service_answers_503_with_retry_after_and_stays_ready(app):
             response = await client.post("/v1/perceive", **files)
             assert time.perf_counter() - t0 < 0.5
             assert response.status_code == 503
-            assert int(response.headers["retry-after"]) >= 1
+            assert int(response.headers["retry-after"]) >= 1 and int(response.headers["retry-after-ms"]) >= 1
             assert response.json()["error"]["field"] is None
             assert "busy" in response.json()["error"]["message"]
             assert (await client.get("/v1/health/ready")).status_code == 200

@@ -148,6 +148,14 @@ def test_retry_after_header_sets_the_wait():
     assert time.perf_counter() - t0 >= 0.3
 
 
+def test_retry_after_ms_wins_over_the_whole_seconds():
+    recorder = Recorder((503, {}, {"Retry-After": "5", "Retry-After-Ms": "200"}), (200, ANSWER, {}))
+    t0 = time.perf_counter()
+    with _client(recorder, backoff=0.0) as client:
+        client.perceive(*_images())
+    assert 0.2 <= time.perf_counter() - t0 < 2.0
+
+
 def test_persistent_503_raises_service_unavailable_with_the_server_message():
     recorder = Recorder((503, {"error": {"field": None, "message": "model not loaded"}}, {}))
     with _client(recorder, retries=2) as client, pytest.raises(ServiceUnavailable) as info:

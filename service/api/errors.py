@@ -72,7 +72,7 @@ ERROR_RESPONSES: dict[int | str, dict] = {
 
 
 async def _field_error(request: Request, exc: FieldError) -> JSONResponse:
-    headers = {"Retry-After": f"{max(1, round(exc.retry_after_s))}"} if isinstance(exc, OverloadedError) else None
+    headers = exc.retry_headers() if isinstance(exc, OverloadedError) else None
     return error_response(exc.status, exc.field, exc.message, headers=headers)
 
 

@@ -170,7 +170,7 @@ async def _refuse(exc: OverloadedError, send: Send, keep_alive: bool) -> None:
     headers = [
         (b"content-type", b"application/json"),
         (b"content-length", str(len(body)).encode()),
-        (b"retry-after", str(max(1, round(exc.retry_after_s))).encode()),
+        *((k.lower().encode(), v.encode()) for k, v in exc.retry_headers().items()),
     ]
     if not keep_alive:
         headers.append((b"connection", b"close"))

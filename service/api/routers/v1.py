@@ -170,10 +170,15 @@ async def _read_request(request: Request, state: ServiceState) -> EncodedFrame:
         503: {
             "description": (
                 "The model is not loaded yet, or the service is busy: the queue of waiting requests is full or "
-                "the request waited longer than the service's request timeout. Retry after `Retry-After` seconds."
+                "the request waited longer than the service's request timeout. Retry after `Retry-After` seconds "
+                "(`Retry-After-Ms` milliseconds)."
             ),
             "headers": {
-                "Retry-After": {"description": "Seconds to wait before retrying.", "schema": {"type": "integer"}}
+                "Retry-After": {"description": "Seconds to wait before retrying.", "schema": {"type": "integer"}},
+                "Retry-After-Ms": {
+                    "description": "The same wait in milliseconds (the refused client's turn; not rounded up).",
+                    "schema": {"type": "integer"},
+                },
             },
             "content": {
                 "application/json": {
