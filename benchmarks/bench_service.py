@@ -255,10 +255,11 @@ async def load(
 ) -> dict:
     """Send requests from ``concurrency`` workers (``requests`` in all, or for ``duration`` seconds) with the
     ``raw`` or the ``httpx`` load generator. Latencies are of answered (200) requests; ``refused`` counts 503s
-    (``refused_with_retry_after`` those with the header); ``goodput`` is 200s a second; with the server's
-    ``pid``, ``peak_rss`` is its largest RSS (MB) during the level. ``honour_retry_after``: a refused worker
-    waits ``Retry-After-Ms`` (else ``Retry-After``) before its next request, as the project's clients do (otherwise it
-    sends again at once, the worst case)."""
+    (``refused_with_retry_after`` those with the header); ``goodput`` is 200s a second from the first request
+    to the last 200 (workers still waiting out a ``Retry-After`` once all requests are sent add no idle tail);
+    with the server's ``pid``, ``peak_rss`` is its largest RSS (MB) during the level. ``honour_retry_after``: a
+    refused worker waits ``Retry-After-Ms`` (else ``Retry-After``) before its next request, as the project's
+    clients do (otherwise it sends again at once, the worst case)."""
     latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0}
     peak = [0.0]
     payload, prebuilt = _payload(files), raw_request(url, files)
@@ -282,7 +283,8 @@ async def load(
                     await connection.close()
                 if status == 200:
                     counts["ok"] += 1
-                    latencies.append((time.perf_counter() - t0) * 1000)
+                    last_ok[0] = time.perf_counter()
+                    latencies.append((last_ok[0] - t0) * 1000)
                 elif status == 503:
                     counts["refused"] += 1
                     counts["retry_after"] += "retry-after" in headers
@@ -303,9 +305,10 @@ async def load(
                 await asyncio.sleep(0.2)
 
         tick = asyncio.create_task(ticker())
-        t0, ticks0 = time.perf_counter(), cpu_ticks()
+        start, ticks0 = time.perf_counter(), cpu_ticks()
+        last_ok = [start]
         await asyncio.gather(*(worker() for _ in range(concurrency)))
-        elapsed, ticks1 = time.perf_counter() - t0, cpu_ticks()
+        ticks1 = cpu_ticks()
         tick.cancel()
     lat = np.array(latencies) if latencies else np.array([np.nan])
     return {
@@ -317,7 +320,7 @@ async def load(
         "p50": np.percentile(lat, 50),
         "p95": np.percentile(lat, 95),
         "p99": np.percentile(lat, 99),
-        "fps": counts["ok"] / elapsed,
+        "fps": counts["ok"] / max(last_ok[0] - start, 1e-9),
         "steal": (ticks1[0] - ticks0[0]) / max(ticks1[1] - ticks0[1], 1),
         "peak_rss": peak[0],
     }
