@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -57,6 +58,33 @@ def local_ray():
     init_ray(num_cpus=2, object_store_mb=100)
     yield
     ray.shutdown()
+
+
+#: Object store of each node of a test Ray cluster, bytes.
+RAY_NODE_STORE = 100 * 2**20
+
+
+@contextlib.contextmanager
+def two_node_ray(head_cpus: int):
+    """A Ray cluster of nodes on this machine (``ray.cluster_utils.Cluster``): a head with ``head_cpus`` CPUs and
+    one worker node with 1 CPU, connected to; yields ``(cluster, worker node)`` and shuts both down after."""
+    import os
+
+    import ray
+    from ray.cluster_utils import Cluster
+
+    os.environ["RAY_DEDUP_LOGS"] = "0"
+    cluster = Cluster(
+        initialize_head=True,
+        head_node_args={"num_cpus": head_cpus, "object_store_memory": RAY_NODE_STORE, "include_dashboard": False},
+    )
+    worker = cluster.add_node(num_cpus=1, object_store_memory=RAY_NODE_STORE)
+    ray.init(address=cluster.address, log_to_driver=False)
+    try:
+        yield cluster, worker
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
 
 
 def load_sample_frame(name: str) -> tuple[Frame, dict]:

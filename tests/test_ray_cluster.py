@@ -4,7 +4,6 @@ node killed mid-run loses nothing and duplicates nothing (every frame answered e
 from __future__ import annotations
 
 import json
-import os
 import threading
 import time
 
@@ -12,25 +11,16 @@ import pytest
 from rich.console import Console
 
 ray = pytest.importorskip("ray")
-from ray.cluster_utils import Cluster  # noqa: E402
 
 from service.ray_batch import JsonlOutput, list_sources, run_ray_batch  # noqa: E402
+from tests.conftest import two_node_ray  # noqa: E402
 from tests.test_batch import copy_frames  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def cluster():
-    os.environ["RAY_DEDUP_LOGS"] = "0"
-    store = 100 * 2**20
-    cluster = Cluster(
-        initialize_head=True,
-        head_node_args={"num_cpus": 2, "object_store_memory": store, "include_dashboard": False},
-    )
-    worker = cluster.add_node(num_cpus=1, object_store_memory=store)
-    ray.init(address=cluster.address, log_to_driver=False)
-    yield cluster, worker
-    ray.shutdown()
-    cluster.shutdown()
+    with two_node_ray(head_cpus=2) as started:
+        yield started
 
 
 def test_killing_a_worker_node_mid_run_loses_and_duplicates_nothing(cluster, tiny_model_path, tmp_path):

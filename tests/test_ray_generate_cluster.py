@@ -5,38 +5,28 @@ it), every shard is there once, the manifest is written only when all are in, an
 from __future__ import annotations
 
 import dataclasses
-import os
 import threading
 import time
 
 import pytest
 
 ray = pytest.importorskip("ray")
-from ray.cluster_utils import Cluster  # noqa: E402
 
+from tests.conftest import RAY_NODE_STORE, two_node_ray  # noqa: E402
 from tests.test_data_engine import SMALL  # noqa: E402
 from training import data_engine  # noqa: E402
 from training.ray_generate import generate_ray  # noqa: E402
 
 #: 6 shards of 3 tiny scenes.
 SETTINGS = dataclasses.replace(SMALL, counts={"train": 12, "val": 3, "test": 3})
-STORE = 100 * 2**20
 
 
 @pytest.fixture(scope="module")
 def cluster():
     """A head without CPUs (it runs no task) and one worker node with 1 CPU: every shard task runs there, one
     after the other."""
-    os.environ["RAY_DEDUP_LOGS"] = "0"
-    cluster = Cluster(
-        initialize_head=True,
-        head_node_args={"num_cpus": 0, "object_store_memory": STORE, "include_dashboard": False},
-    )
-    worker = cluster.add_node(num_cpus=1, object_store_memory=STORE)
-    ray.init(address=cluster.address, log_to_driver=False)
-    yield cluster, worker
-    ray.shutdown()
-    cluster.shutdown()
+    with two_node_ray(head_cpus=0) as started:
+        yield started
 
 
 def test_killing_the_worker_node_mid_shard_gives_every_shard_once_with_the_local_bytes(cluster, tmp_path):
@@ -61,7 +51,7 @@ def test_killing_the_worker_node_mid_shard_gives_every_shard_once_with_the_local
         time.sleep(0.01)
     done_before = shards_done()
     head.remove_node(worker)  # the node dies with the shard task it was running
-    head.add_node(num_cpus=2, object_store_memory=STORE)  # where the retried and the remaining tasks run
+    head.add_node(num_cpus=2, object_store_memory=RAY_NODE_STORE)  # where the retried and the remaining tasks run
     while thread.is_alive():
         if (out / "manifest.json").is_file() and shards_done() < len(expected):
             early_manifest.append(shards_done())
