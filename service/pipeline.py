@@ -329,9 +329,14 @@ class Perceiver:
         preprocess_ms = (time.perf_counter() - t0) * 1000
         model_ms = queue_ms = 0.0
         parts: list[Outputs] = []
+        # The segmentation image is encoded beside the first chunk's crops (PNG of 16-bit ids: ~3 ms at 640x480).
+        encode = [_Run(SegmentationImage.from_array, (frame.segments,))] if segmented or return_segmentation else []
+        segmentation = None
         for _ in range(-(-prepared.rows // self.limits.chunk_parts)):  # the chunks input_chunks makes
             t0 = time.perf_counter()
-            inputs = yield _Run(next, (chunks, None))
+            inputs, *encoded = yield _RunAll((_Run(next, (chunks, None)), *encode))
+            if encoded:
+                segmentation, encode = encoded[0], []
             preprocess_ms += (time.perf_counter() - t0) * 1000
             if inputs is None:
                 raise RuntimeError("input_chunks made fewer chunks than the frame's rows need")
@@ -345,8 +350,9 @@ class Perceiver:
         outputs = {h: np.concatenate([p[h] for p in parts]) for h in parts[0]} if parts else self._no_outputs()
         prepared.timings_ms.update(timings)
         response = self.postprocess(prepared, outputs, top_k)
-        if segmented or return_segmentation:
-            response.segmentation = yield _Run(SegmentationImage.from_array, (frame.segments,))
+        if encode:  # no chunk to encode it beside
+            segmentation = yield encode[0]
+        response.segmentation = segmentation
         response.timings_ms["total"] = (time.perf_counter() - t_start) * 1000
         if self.observe is not None:
             self.observe(response, sum(len(o.parts) for o in prepared.objects))
