@@ -35,7 +35,8 @@ class LocalServer:
 
     def stop(self, timeout_s: float = 10.0) -> None:
         """Stop the server and every process it started (``--workers N`` forks workers): SIGTERM to its
-        process group, then SIGKILL to whatever of the group is left after ``timeout_s``; wait for it."""
+        process group, then SIGKILL to whatever of the group is left after ``timeout_s``; wait until the group
+        is gone (at most ``timeout_s`` more)."""
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.process.pid, signal.SIGTERM)
         with contextlib.suppress(subprocess.TimeoutExpired):
@@ -43,6 +44,13 @@ class LocalServer:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(self.process.pid, signal.SIGKILL)
         self.process.wait(timeout_s)
+        deadline = time.monotonic() + timeout_s  # the group's other processes die a moment after the signal
+        while time.monotonic() < deadline:
+            try:
+                os.killpg(self.process.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.02)
 
 
 def wait_until_ready(url: str, process: subprocess.Popen, timeout_s: float = 60.0) -> None:
