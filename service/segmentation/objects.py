@@ -158,14 +158,20 @@ def _join_below_tops(
             continue
         cells, top_cells = order[starts[fragment] : starts[fragment + 1]], order[starts[top] : starts[top + 1]]
         normal, offset = fit_plane(points[top_cells])  # the top's own plane (the support plane may span several)
-        height = points[cells] @ normal + offset
-        if np.quantile(height, 0.8) > params.table_above_m:
-            continue  # it stands on the top
+        if _stands_on(points[cells], (normal, offset), params):
+            continue
         axes = _plane_axes(normal)
         inside = _inside_footprint(points[top_cells] @ axes, points[cells] @ axes, params.table_margin_m)
         if inside >= params.table_inside_fraction:
             mapping[mapping == fragment] = mapping[top]
     return mapping
+
+
+def _stands_on(points: np.ndarray, top: tuple[np.ndarray, float], params) -> bool:
+    """Whether the patch ``points`` (metres, camera frame) stand on the table top whose plane is ``top``
+    (normal, offset): their 80th height percentile above it is more than ``table_above_m`` (a cup, not a leg)."""
+    normal, offset = top
+    return bool(np.quantile(points @ normal + offset, 0.8) > params.table_above_m)
 
 
 def _near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:
@@ -269,9 +275,7 @@ def _join_occluded(
         for top in np.flatnonzero(mapping[first_top + 1 :] == mapping[host]) + first_top + 1:
             if top not in top_planes:
                 top_planes[top] = fit_plane(points[order[starts[top] : starts[top + 1]]])
-            normal, offset = top_planes[top]
-            height = points[order[starts[fragment] : starts[fragment + 1]]] @ normal + offset
-            if np.quantile(height, 0.8) > params.table_above_m:
+            if _stands_on(points[order[starts[fragment] : starts[fragment + 1]]], top_planes[top], params):
                 return True
         return False
 
