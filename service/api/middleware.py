@@ -29,6 +29,14 @@ def _endpoint(scope: Scope) -> str:
     return getattr(route, "path", None) or "unmatched"
 
 
+def _declared_length(headers: Headers) -> int | None:
+    """The request's ``Content-Length`` in bytes (0 without one), None when it is not a number."""
+    try:
+        return int(headers.get("content-length", "0"))
+    except ValueError:
+        return None
+
+
 class BodyTooLarge(HTTPException):
     """The streamed request body passed the limit (an HTTPException: FastAPI's body parsing re-raises it)."""
 
@@ -47,12 +55,6 @@ class RequestMiddleware:
         self.app = app
         self.metrics = metrics
         self.max_body_bytes = max_body_bytes
-
-    def _declared_too_large(self, headers: Headers) -> bool:
-        try:
-            return int(headers.get("content-length", "0")) > self.max_body_bytes
-        except ValueError:
-            return False
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
@@ -87,7 +89,8 @@ class RequestMiddleware:
 
         self.metrics.in_flight.inc()
         try:
-            if self._declared_too_large(headers):
+            declared = _declared_length(headers)
+            if declared is not None and declared > self.max_body_bytes:
                 message = f"request body is larger than the limit of {self.max_body_bytes} bytes"
                 await error_response(413, "body", message)(scope, receive, send_with_id)
             else:
@@ -148,10 +151,8 @@ class AdmissionMiddleware:
 async def _dropped_body(scope: Scope, receive: Receive, limit: int) -> bool:
     """Read the request body and drop it; False (reading nothing more) when it declares or passes ``limit``
     bytes, or the client went away."""
-    try:
-        if int(Headers(scope=scope).get("content-length", "0")) > limit:
-            return False
-    except ValueError:
+    declared = _declared_length(Headers(scope=scope))
+    if declared is None or declared > limit:
         return False
     received = 0
     while True:
