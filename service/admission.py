@@ -9,10 +9,9 @@ overload some clients get a fast "busy, retry" and the rest fresh answers.
 The ``Retry-After`` each refused client gets is its turn in a virtual queue, as a web waiting room
 estimates a wait from its position and the measured throughput: refused clients are given return times
 one service interval (1 / requests completed a second) apart, after the ones refused before them and the
-requests already in the queue (``Retry-After-Ms`` carries the turn to the millisecond, ``Retry-After`` in whole
-seconds, rounded up). Clients
-that honour it come back about when a place is free instead of all at once a second later, so the server
-spends its CPU on answers, not on refusing the same clients again and again.
+requests already in the queue (``Retry-After-Ms`` carries the turn to the millisecond, ``Retry-After`` in
+whole seconds, rounded up). Clients that honour it come back about when a place is free instead of all at
+once a second later, so the server spends its CPU on answers, not on refusing the same clients again.
 """
 
 from __future__ import annotations
