@@ -220,7 +220,8 @@ def test_params_round_trip_and_reject_nonsense():
             SegmenterParams(**bad)
 
 
-def _real(name: str):
+def _real_frame(name: str):
+    """Depth (metres), intrinsics and the mOSD object truth (None where there is none) of a shared real frame."""
     if not (REAL / f"{name}.depth.png").exists():
         pytest.skip(f"{REAL} not available")
     options = json.loads((REAL / f"{name}.json").read_text())
@@ -236,7 +237,7 @@ MOSD = [f"mosd-learn{k}" for k in (0, 5, 12, 20, 27, 36, 41)]
 def test_on_real_mosd_frames_the_table_is_support_and_most_objects_are_found():
     total = None
     for name in MOSD:
-        z, intr, truth = _real(name)
+        z, intr, truth = _real_frame(name)
         seg = segment_frame(z, intr)
         table = truth == 1
         assert (seg.segments[table] == 0).mean() > 0.97, name  # the table is a support surface
@@ -245,6 +246,18 @@ def test_on_real_mosd_frames_the_table_is_support_and_most_objects_are_found():
         s = score_objects(object_ids(seg.segments, seg.objects), objects)
         total = s if total is None else total + s
     assert total.recall >= 0.7 and total.precision >= 0.6, total.summary()
+
+
+@pytest.mark.parametrize("gap_m", [0.03, 0.0])
+def test_the_real_office_chair_is_one_object_when_seat_and_back_over_the_base_join_it(gap_m):
+    """The chair is seen from behind: its back hides the gas spring's top, so base and seat meet nowhere in view."""
+    labelled_png = Path(__file__).parent / "data" / "real" / "pcl-office-chair.segments.png"
+    z, intr, _ = _real_frame("pcl-office-chair")
+    seg = segment_frame(z, intr, SegmenterParams(overhang_gap_m=gap_m))
+    chair = (cv2.imread(str(labelled_png), cv2.IMREAD_UNCHANGED) > 0).astype(np.int32)
+    scores = score_objects(object_ids(seg.segments, seg.objects), chair)
+    # Seat, back and base (the hand-labelled chair): one object at IoU >= 0.5; the rule off, two pieces.
+    assert scores.found == (1 if gap_m else 0), scores.summary()
 
 
 def test_a_rendered_box_chair_is_one_object_cut_into_its_parts():

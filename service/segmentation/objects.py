@@ -10,7 +10,9 @@ object in front of them when they are near it in the image, behind it, not much 
 on the support plane lies within the object's footprint grown by ``join_margin_m``: a desk behind a chair
 does not stand within the chair's footprint, the chair's own back legs do. Fragments that reach no higher than
 their neighbour join it, whatever their size, when their footprint lies within its footprint grown by
-``join_below_margin_m``, and, if behind it, when they reach at least ``join_below_behind_m`` less high.
+``join_below_margin_m``, and, if behind it, when they reach at least ``join_below_behind_m`` less high. A region
+standing on the first plane joins the region next to it that hangs over it with their connection out of view (more
+than ``overhang_gap_m`` between its top and the upper one's lowest patch; an office chair's base under its seat).
 
 Table tops (raised planes, ``planes.is_raised``) are support for what stands on them, and objects themselves
 (tables are objects): each connected piece of at least ``table_min_area_m2`` becomes a region, and the regions
@@ -70,7 +72,7 @@ def find_objects(
         tops_of = [planes[k] for k in top_planes]
         mapping = _join_below_tops(grid, labels, groups, mapping, count - n_tops, tops_of, params)
     if planes:
-        mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], count - n_tops, params)
+        mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], count - n_tops, outline, params)
         mapping = _join_floating(grid, labels, groups, mapping, support, outline, planes[0], params)
         mapping = _join_cut_legs(grid, groups, mapping, outline, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
@@ -227,9 +229,11 @@ def _join_occluded(
     pixels: np.ndarray,
     ground: Plane,
     first_top: int,
-    params,
+    outline: np.ndarray,
+    params: SegmenterParams,
 ) -> np.ndarray:
-    """``mapping`` with occlusion fragments mapped to the larger object in front of them."""
+    """``mapping`` with occlusion fragments mapped to the larger object in front of them, and regions on the
+    first plane mapped to the region hanging over them (see :func:`_overhangs`)."""
     count = len(mapping) - 1
     ids = labels.ravel()
     patches = np.bincount(ids, minlength=count + 1)
@@ -237,6 +241,7 @@ def _join_occluded(
     order, starts = groups
     height = grid.points.reshape(-1, 3) @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
     top = _region_extreme(height, order, starts, np.maximum)  # how high each region reaches above the first plane
+    bottom = _region_extreme(height, order, starts, np.minimum)
 
     def under(a: int, b: int) -> bool:
         """Whether region ``a`` reaches no higher than region ``b`` above the first plane (within ``join_below_m``):
@@ -252,9 +257,9 @@ def _join_occluded(
                 behind = depth[fragment] > depth[host]
                 small = pixels[fragment] <= params.join_max_size_ratio * pixels[host]
                 if behind and small and pixels[host] >= params.min_object_px:
-                    candidates.append((fragment, host, params.join_margin_m, params.join_inside_fraction))
+                    candidates.append((fragment, host, params.join_margin_m, params.join_inside_fraction, False))
                 if under(fragment, host) and (not behind or top[fragment] <= top[host] - params.join_below_behind_m):
-                    candidates.append((fragment, host, params.join_below_margin_m, params.join_inside_fraction))
+                    candidates.append((fragment, host, params.join_below_margin_m, params.join_inside_fraction, True))
     if not candidates:
         return mapping
     plane_uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
@@ -270,27 +275,50 @@ def _join_occluded(
     top_planes: dict[int, tuple] = {}
     points = grid.points.reshape(-1, 3)
 
-    def stands_on_top(fragment: int, host: int) -> bool:
-        """Whether ``fragment`` stands on a table top of the object ``host`` belongs to (a cup, not a leg)."""
-        for top in np.flatnonzero(mapping[first_top + 1 :] == mapping[host]) + first_top + 1:
+    def stands_on_top(fragment: int, tops) -> bool:
+        """Whether region ``fragment`` stands on one of the table-top regions ``tops``."""
+        for top in tops:
             if top not in top_planes:
                 top_planes[top] = fit_plane(points[order[starts[top] : starts[top + 1]]])
             if _stands_on(points[order[starts[fragment] : starts[fragment + 1]]], top_planes[top], params):
                 return True
         return False
 
-    for fragment, host, margin, share in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
+    def tops_of(host: int) -> np.ndarray:
+        """The table-top regions of the object ``host`` belongs to."""
+        return np.flatnonzero(mapping[first_top + 1 :] == mapping[host]) + first_top + 1
+
+    band = params.outline_band_px // params.patch_px
+    sides = outline.copy()
+    sides[:band] = False  # the outline but its top band: cut below or beside, an object's foot may be out of view
+    on_sides = np.bincount(ids[sides.ravel()], minlength=count + 1) > 0
+
+    def overhangs(host: int, fragment: int, host_uv: np.ndarray, fragment_uv: np.ndarray, margin: float) -> bool:
+        """Whether ``host`` hangs over ``fragment`` with its connection out of view: ``fragment`` stands on the first
+        plane, ``host`` is more than ``overhang_gap_m`` above its highest patch, not cut by the outline below or
+        beside, standing on no table top, and within ``fragment``'s footprint grown by ``margin`` (an office chair's
+        seat and back over its base, the gas spring hidden behind the back)."""
+        return bool(
+            params.overhang_gap_m > 0
+            and bottom[fragment] <= params.float_min_height_m
+            and bottom[host] > top[fragment] + params.overhang_gap_m
+            and not on_sides[host]
+            and not stands_on_top(host, range(first_top + 1, count + 1))
+            and _inside_footprint(fragment_uv, host_uv, margin) >= params.join_inside_fraction
+        )
+
+    for fragment, host, margin, share, below in sorted(candidates, key=lambda p: (pixels[p[0]], -pixels[p[1]], p)):
         if mapping[fragment] != fragment:
             continue  # already joined
-        if stands_on_top(fragment, host):
+        if stands_on_top(fragment, tops_of(host)):
             continue
         host_uv, fragment_uv = group_footprint(host), footprint(fragment)
         # The share within the host's bounding box grown by the margin bounds the share within its hull.
         lo, hi = host_uv.min(axis=0) - margin, host_uv.max(axis=0) + margin
         in_box = np.mean(((fragment_uv >= lo) & (fragment_uv <= hi)).all(axis=1))
-        if in_box < share:
-            continue
-        if _inside_footprint(host_uv, fragment_uv, margin) >= share:
+        if (in_box >= share and _inside_footprint(host_uv, fragment_uv, margin) >= share) or (
+            below and overhangs(host, fragment, footprint(host), fragment_uv, margin)
+        ):
             mapping[mapping == fragment] = mapping[host]
     return mapping
 

@@ -67,6 +67,11 @@ class SegmenterParams:
     join_below_m: float = 0.0
     join_below_margin_m: float = 0.08
     join_below_behind_m: float = 0.08
+    #: A region standing on the first plane joins a region above it, not cut by the image's sides or bottom and on no
+    #: table top, whose footprint lies within its own grown by ``join_below_margin_m``, when the upper one's lowest
+    #: patch is more than this (metres) above its highest: what connects them is out of view (an office chair's seat
+    #: over its base, the gas spring hidden behind the back; 0 = off).
+    overhang_gap_m: float = 0.03
     #: A region floating above the first plane by more than ``float_min_height_m`` with nothing under it joins the
     #: nearest region (3-D distance between patches) within ``float_join_m`` among those within
     #: ``float_reach_patches`` in the image (0 = off): a candle whose thin arm the sensor lost. Nothing under it: no
