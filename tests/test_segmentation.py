@@ -147,6 +147,19 @@ def test_a_part_floating_near_an_object_joins_it():
     assert scores.found == 1 and scores.predicted == 1, scores.summary()
 
 
+@pytest.mark.parametrize("factor", [0.2, 0.0])
+def test_a_small_objects_segment_leaves_out_the_floor_round_its_foot(factor):
+    cup = ((-0.04, 2.0, 0.0), (0.04, 2.08, 0.1))  # 8 cm at 2 m: about 500 pixels, its 4-pixel patches coarse
+    depth, which = render([cup])
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(pixel_plane_distance_factor=factor))
+    found, truth = seg.segments > 0, which == 1
+    iou = (found & truth).sum() / (found | truth).sum()
+    if factor:
+        assert iou > 0.85 and (found & ~truth).sum() < 0.05 * truth.sum()
+    else:  # the test off: the patches across its foot bring the floor with them
+        assert iou < 0.8
+
+
 def test_a_frame_that_is_all_floor_has_no_objects():
     depth, _ = render([])
     seg = segment_frame(noisy(depth), INTR)

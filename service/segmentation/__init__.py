@@ -5,7 +5,8 @@
 regions off the planes split at depth jumps (``objects``), parts by LCCP's convexity criterion (``parts``).
 The patch labels are then carried to the pixels: a pixel takes its patch's segment when it has a reading
 within the depth-jump threshold of the patch's depth, or, in a patch left out (one across an outline),
-the segment of the nearest neighbouring patch with one, within that threshold. Every segment keeps pixels:
+the segment of the nearest neighbouring patch with one, within that threshold; pixels that lie on a support plane
+(within ``pixel_plane_distance_factor`` of its inlier distance) then drop out. Every segment keeps pixels:
 a patch's depths spread over at most a quarter of the threshold (most lie within it of their mean), or the
 patch stands at its smallest depth, which one of its pixels has.
 
@@ -26,12 +27,14 @@ from service.segmentation.objects import find_objects
 from service.segmentation.params import SegmenterParams
 from service.segmentation.parts import split_parts
 from service.segmentation.patches import PatchGrid, build_patches
-from service.segmentation.planes import Plane, find_planes
+from service.segmentation.planes import Plane, find_planes, is_raised
 
 __all__ = ["Plane", "SegmenterParams", "Segmentation", "segment_frame"]
 
 #: Depths beyond this (metres) count as no reading.
 _MAX_DEPTH_M = 1000.0
+#: Patches whose centroid lies within this of a support plane (metres) may hold pixels of that plane.
+_FOOT_BAND_M = 0.1
 
 
 @dataclass
@@ -85,6 +88,8 @@ def segment_frame(
     patch_segments, object_ids = split_parts(grid, objects, n_objects, params)
     lap("parts")
     segments = _to_pixels(patch_segments, grid, z, params.patch_px)
+    if params.pixel_plane_distance_factor > 0:
+        object_ids = _clear_support_pixels(segments, object_ids, patch_segments, grid, z, intrinsics, planes, params)
     lap("pixels")
     timings["total"] = (time.perf_counter() - start) * 1000.0
     return Segmentation(segments, object_ids, planes, timings)
@@ -146,6 +151,60 @@ def _to_pixels(patch_segments: np.ndarray, grid: PatchGrid, z: np.ndarray, s: in
     keep = cv2.inRange(z[window], _up(low, s), _up(high, s))
     out[window] = cv2.copyTo(_up(labels, s), keep)  # a new destination starts as zeros
     return out
+
+
+def _clear_support_pixels(
+    segments: np.ndarray,
+    object_ids: list[list[int]],
+    patch_segments: np.ndarray,
+    grid: PatchGrid,
+    z: np.ndarray,
+    intrinsics: Intrinsics,
+    planes: list[Plane],
+    params: SegmenterParams,
+) -> list[list[int]]:
+    """Set to 0, in place, the segment pixels whose point lies within ``pixel_plane_distance_factor`` times the
+    plane distance (``plane_distance_a_m + plane_distance_b_per_m z^2``) of a support plane (not a table top):
+    the floor a patch across an object's foot took with it. Segments left without pixels leave their object, and
+    objects without segments the list; the remaining segment ids are renumbered 1..N in order. Only pixels of
+    patches within ``_FOOT_BAND_M`` of such a plane (or without a centroid) are tested."""
+    support = [p for p in planes if not is_raised(p.normal, p.offset, planes[0], params)]
+    if not support:
+        return object_ids
+    near = ~grid.valid
+    for plane in support:
+        height = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
+        near |= np.abs(height) < _FOOT_BAND_M
+    s = params.patch_px
+    band = np.zeros(segments.shape, dtype=np.uint8)
+    band[: near.shape[0] * s, : near.shape[1] * s] = _up(near.astype(np.uint8), s)
+    found = cv2.findNonZero(cv2.bitwise_and(band, (segments > 0).view(np.uint8)))
+    if found is None:
+        return object_ids
+    u, v = found.reshape(-1, 2).T
+    depth = z[v, u]
+    x = (u.astype(np.float32) - np.float32(intrinsics.cx)) * depth / np.float32(intrinsics.fx)
+    y = (v.astype(np.float32) - np.float32(intrinsics.cy)) * depth / np.float32(intrinsics.fy)
+    factor = np.float32(params.pixel_plane_distance_factor)
+    tolerance = factor * (np.float32(params.plane_distance_a_m) + np.float32(params.plane_distance_b_per_m) * depth**2)
+    on_plane = np.zeros(depth.shape, dtype=bool)
+    for plane in support:
+        n = np.asarray(plane.normal, dtype=np.float32)
+        on_plane |= np.abs(x * n[0] + y * n[1] + depth * n[2] + np.float32(plane.offset)) < tolerance
+    if not on_plane.any():
+        return object_ids
+    n_segments = max(max(ids) for ids in object_ids) + 1
+    # A segment keeps pixels when it labels a patch off the band (untouched) or keeps some in the band.
+    left = np.bincount(patch_segments[~near], minlength=n_segments) > 0
+    left |= np.bincount(segments[v[~on_plane], u[~on_plane]], minlength=n_segments) > 0
+    segments[v[on_plane], u[on_plane]] = 0
+    if left[1:].all():
+        return object_ids
+    new_id = np.cumsum(left).astype(np.uint16) - np.uint16(left[0])
+    new_id[~left] = 0
+    segments[:] = new_id[segments]
+    kept = [[int(new_id[i]) for i in ids if left[i]] for ids in object_ids]
+    return [ids for ids in kept if ids]
 
 
 def _up(a: np.ndarray, s: int) -> np.ndarray:

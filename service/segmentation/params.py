@@ -38,6 +38,9 @@ class SegmenterParams:
     plane_distance_a_m: float = 0.01
     plane_distance_b_per_m: float = 0.006
     plane_angle_deg: float = 30.0
+    #: An object's pixel whose point lies within this factor times that distance of a support plane (not a table
+    #: top) is support: the floor that a patch across an object's foot takes with it (0 = off).
+    pixel_plane_distance_factor: float = 0.2
     #: The largest plane needs this share of the valid patches; each further plane the second share and
     #: a connected piece that reaches the frame's outline.
     min_plane_fraction: float = 0.1
