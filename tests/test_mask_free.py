@@ -109,3 +109,19 @@ def test_the_segmenter_parameters_travel_from_the_data_to_the_served_model(tmp_p
     meta = ModelMetadata.from_properties({**model.metadata.to_properties(), "segmenter": json.dumps(params)})
     model.metadata = meta
     assert Perceiver(model).segmenter_params.min_part_px == 99
+
+
+def test_training_on_folders_with_different_segmenter_parameters_fails_before_the_first_epoch(tmp_path):
+    import dataclasses
+
+    from service.segmentation import SegmenterParams
+    from training.config import TrainConfig
+    from training.train import load_data
+
+    for name, min_part_px in (("a", 99), ("b", 5)):
+        (tmp_path / name).mkdir()
+        stored = dataclasses.replace(SegmenterParams(), min_part_px=min_part_px).to_dict()
+        (tmp_path / name / "manifest.json").write_text(json.dumps({"settings": {"segmenter_masks": stored}}))
+    cfg = TrainConfig(data=str(tmp_path / "a"), room_data=(str(tmp_path / "b"),), out=str(tmp_path / "run"))
+    with pytest.raises(ValueError, match="different segmenter parameters"):
+        load_data(cfg, rank=0, world=1)  # before reading any shard: these folders have none

@@ -183,6 +183,7 @@ def load_data(cfg: TrainConfig, rank: int, world: int, statistics: tuple | None 
     normalised with ``statistics`` ((mean, scale), e.g. a resumed run's or a warm start's) or with statistics
     of ``cfg.stat_samples`` training samples of all the folders."""
     channels = expand_channels(cfg.inputs)
+    segmenter_settings(cfg.data_dirs)  # folders whose segmenter rows disagree fail here, not at the first checkpoint
     train_ds = PartsDataset(
         load_parts(cfg.data_dirs, "train", cfg.min_visible_fraction),
         channels,
