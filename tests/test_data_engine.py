@@ -107,6 +107,13 @@ def test_frames_match_the_shards(small_dataset):
         assert {int(k): FULL_PART_INDEX[v] for k, v in truth["parts"].items()} == dict(
             zip(train["part_segment_id"][mine].tolist(), train["part_label"][mine].tolist(), strict=True)
         )
+        # The render's per-pixel truth, as room frames have it: the object where it shows, depth or not.
+        instances = cv2.imread(str(frames / f"{name}.instances.png"), cv2.IMREAD_UNCHANGED)
+        parts = cv2.imread(str(frames / f"{name}.parts.png"), cv2.IMREAD_UNCHANGED)
+        assert instances.dtype == np.uint16 and set(np.unique(instances).tolist()) == {0, 1}
+        assert np.array_equal(instances > 0, parts > 0) and np.all(instances[segments > 0] == 1)
+        own = {FULL_PART_INDEX[f"{truth['class']}.{p}"] + 1 for p in CLASS_PARTS[truth["class"]]}
+        assert set(np.unique(parts[parts > 0]).tolist()) <= own
 
 
 @pytest.mark.parametrize("class_name", CLASSES)

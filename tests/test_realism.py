@@ -59,3 +59,24 @@ def test_compare_marks_the_20_percent_goal(tmp_path):
     rows = {r["statistic"]: r for r in realism.compare(real, synthetic)}
     assert rows["grey level, mean"]["within"] is False and rows["contrast object vs support ring (median)"]["within"]
     assert "| no |" in realism.markdown_table(list(rows.values()), "r", "s")
+
+
+def test_generated_frames_measure_objects_by_the_render_not_by_where_depth_was_read(tmp_path):
+    """An object's pixels without a reading are object (as in mOSD's truth), not missing depth beside it."""
+    import cv2
+
+    depth = np.full((120, 200), 2000, np.uint16)
+    depth[30:90, 80:120] = 1000
+    depth[30:90, 80:84] = 0  # the object's left rim lost (grazing incidence)
+    segments = np.where(depth == 1000, 1, 0).astype(np.uint16)  # segments keep only read pixels
+    instances = np.zeros(depth.shape, np.uint16)
+    instances[30:90, 80:120] = 1
+    for name, files in (("seg", {"segments": segments}), ("inst", {"segments": segments, "instances": instances})):
+        cv2.imwrite(str(tmp_path / f"{name}.rgb.png"), np.full((120, 200, 3), 128, np.uint8))
+        cv2.imwrite(str(tmp_path / f"{name}.depth.png"), depth)
+        for kind, image in files.items():
+            cv2.imwrite(str(tmp_path / f"{name}.{kind}.png"), image)
+    by_segments, by_render = realism.load_frame(tmp_path, "seg"), realism.load_frame(tmp_path, "inst")
+    assert by_segments.objects[30:90, 80:84].max() == 0 and by_render.objects[30:90, 80:84].min() == 1
+    left = realism.missing_counts(by_render)["missing_left_of_objects"]
+    assert left[0] == 0  # the lost rim is inside the object: nothing missing beside it

@@ -1,5 +1,5 @@
-"""``part-train evaluate --segmentation auto``: room frames and clean-segment single frames sent without masks,
-scored against their per-pixel truth."""
+"""``part-train evaluate --segmentation auto``: room and single-object frames sent without masks, scored against
+their per-pixel truth (the render's ``NAME.instances.png`` and ``NAME.parts.png``)."""
 
 from __future__ import annotations
 
@@ -16,10 +16,11 @@ ROOM = data_engine.Settings(
 SINGLE = data_engine.Settings(seed=3, counts={"train": 0, "val": 0, "test": 3}, classes=("chair", "vase"), shard_size=3)
 
 
-@pytest.mark.parametrize("settings", [ROOM, SINGLE], ids=["room", "single"])
+CLEAN = dataclasses.replace(SINGLE, segmenter=data_engine.SegmenterConfig.clean(mask_invalid_depth=True))
+
+
+@pytest.mark.parametrize("settings", [ROOM, SINGLE, CLEAN], ids=["room", "single", "single-clean-segments"])
 def test_frames_without_masks_are_scored_against_their_truth(tmp_path, tiny_model_path, settings):
-    if settings is SINGLE:
-        settings = dataclasses.replace(settings, segmenter=data_engine.SegmenterConfig.clean(mask_invalid_depth=True))
     data_engine.generate(tmp_path, settings, workers=1, frames=True, progress=False)
     summary = evaluate_mask_free(tiny_model_path, tmp_path / "frames")
     assert summary["objects"] >= 3  # every scene has at least one object of pixels enough to be found

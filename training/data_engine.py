@@ -411,13 +411,18 @@ def room_shard_arrays(samples: Sequence[RoomSample]) -> dict[str, np.ndarray]:
 
 def write_frame(directory: Path, name: str, sample: SceneSample) -> None:
     """Write ``sample`` as ``NAME.rgb.png`` (3-channel grey), ``.depth.png`` (noisy uint16 mm),
-    ``.segments.png`` (uint16), ``.json`` (request options) and ``.truth.json`` into ``directory``."""
+    ``.segments.png`` (uint16), ``.json`` (request options) and ``.truth.json`` into ``directory``, with the
+    per-pixel truth of the render as room frames have it: ``NAME.instances.png`` (uint16, 1 = the object, 0 =
+    ground and background, whether or not the sensor read depth there) and ``NAME.parts.png`` (uint8 full-part
+    index + 1, 0 = none)."""
     directory.mkdir(parents=True, exist_ok=True)
     frame = sample.frame
     intr = frame.intrinsics
     cv2.imwrite(str(directory / f"{name}.rgb.png"), cv2.cvtColor(frame.intensity, cv2.COLOR_GRAY2BGR))
     cv2.imwrite(str(directory / f"{name}.depth.png"), sample.noisy_depth)
     cv2.imwrite(str(directory / f"{name}.segments.png"), sample.segments)
+    cv2.imwrite(str(directory / f"{name}.instances.png"), (frame.part_index > 0).astype(np.uint16))
+    cv2.imwrite(str(directory / f"{name}.parts.png"), frame.part_index.astype(np.uint8))
     options = {"fx": intr.fx, "fy": intr.fy, "cx": intr.cx, "cy": intr.cy, "depth_scale": 1000}
     (directory / f"{name}.json").write_text(json.dumps(options))
     truth = {

@@ -9,9 +9,12 @@ what is measured:
   hull of the support plane's readings nearer than ``ROI_MAX_Z_M`` (so that the no-reading distance of a
   render, beside an object that stands out above the floor's 3 m line, is left out).
 - ``support``: the readings of the support plane: the inliers of the dominant plane (:func:`fit_plane`) of
-  the table (truth id 1) in mOSD frames, of the pixels outside every segment in frames with
-  ``NAME.segments.png`` (the generated ground), else of every reading (a room frame's floor).
-- ``objects``: object ids (mOSD truth ids >= 2, or segment ids), 0 = none; frames without either have none.
+  the table (truth id 1) in mOSD frames, of the pixels outside every object in generated frames (the
+  ground), else of every reading.
+- ``objects``: object ids, 0 = none: mOSD truth ids >= 2; in generated frames the render's
+  ``NAME.instances.png`` (which, like mOSD's truth, keeps an object's pixels that have no depth reading),
+  or ``NAME.segments.png`` in frames written without it (segments leave out pixels without depth); frames
+  without any of these have none.
 
 Statistics (distances are camera-frame z in metres, angles in degrees, grey levels 0-255):
 
@@ -101,12 +104,13 @@ def load_frame(folder: Path, name: str) -> RealismFrame:
         cv2.imread(str(folder / f"{name}.depth.png"), cv2.IMREAD_UNCHANGED), options.get("depth_scale", 1000)
     )
     valid = np.isfinite(z)
-    truth_path, segments_path = folder / f"{name}.objects.png", folder / f"{name}.segments.png"
+    truth_path = folder / f"{name}.objects.png"
+    rendered = [p for p in (folder / f"{name}.instances.png", folder / f"{name}.segments.png") if p.is_file()]
     if truth_path.is_file():
         truth = cv2.imread(str(truth_path), cv2.IMREAD_UNCHANGED).astype(np.int32)
         candidates, objects = truth == 1, np.where(truth >= 2, truth, 0)
-    elif segments_path.is_file():
-        objects = cv2.imread(str(segments_path), cv2.IMREAD_UNCHANGED).astype(np.int32)
+    elif rendered:
+        objects = cv2.imread(str(rendered[0]), cv2.IMREAD_UNCHANGED).astype(np.int32)
         candidates = valid & (objects == 0)
     else:
         objects, candidates = np.zeros(z.shape, np.int32), valid

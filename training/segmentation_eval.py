@@ -2,10 +2,11 @@
 segmentation of each frame, then its answers, scored against per-pixel truth.
 
 Frames come from a frame folder in the plain layout with per-pixel truth: room frames as
-``part-train generate --scenes-kind room --frames`` writes them (``NAME.instances.png`` object ids,
-``NAME.parts.png`` full part + 1, ``NAME.truth.json`` objects with class and rotation), or single-object
-frames generated with ``--clean-segments --frames`` (one segment per visible part: ``NAME.segments.png``
-is the per-pixel part truth, the whole object one instance). Each frame is sent with rgb and depth only.
+``part-train generate --frames`` writes them (``NAME.instances.png`` object ids, ``NAME.parts.png`` full
+part + 1; ``NAME.truth.json`` lists room frames' objects with class and rotation, and gives a single-object
+frame's at its top, its one object id 1), or older single-object frames generated with ``--clean-segments
+--frames`` (one segment per visible part: ``NAME.segments.png`` is the per-pixel part truth, the whole object
+one instance). Each frame is sent with rgb and depth only.
 
 Figures (objects match at IoU >= 0.5 over pixels, each truth object to at most one prediction):
 - objects found: recall over truth objects with at least ``min_pixels`` visible pixels (the segmenter
@@ -99,7 +100,10 @@ def _read_truth(files: FrameFiles) -> _Truth | None:
     if instances_png.is_file():
         instances = cv2.imread(str(instances_png), cv2.IMREAD_UNCHANGED).astype(np.int64)
         parts = cv2.imread(str(files.folder / f"{files.name}.parts.png"), cv2.IMREAD_UNCHANGED).astype(np.int64)
-        objects = {int(o["id"]): o for o in truth["objects"]}
+        if "objects" in truth:
+            objects = {int(o["id"]): o for o in truth["objects"]}
+        else:  # a single-object frame
+            objects = {1: {"class": truth["class"], "rotation": truth.get("rotation"), "visible_fraction": 1.0}}
         return _Truth(instances, parts, objects)
     if not files.segments.is_file() or "parts" not in truth:  # single object: clean segments are the parts
         return None
