@@ -28,4 +28,9 @@ def test_frames_without_masks_are_scored_against_their_truth(tmp_path, tiny_mode
         assert 0.0 <= summary[key] <= 1.0
     assert summary["recall"] > 0  # the segmenter finds some of them
     assert summary["segment_ms_median"] > 0
+    per_class = summary["per_class"]  # per truth class: found, and every answer given to the found ones
+    assert sum(c["objects"] for c in per_class.values()) == summary["objects"]
+    assert sum(c["found"] for c in per_class.values()) == round(summary["recall"] * summary["objects"])
+    assert all(sum(c["answers"].values()) == c["found"] >= c["right"] for c in per_class.values())
+    assert "| truth class |" in format_summary("x", summary)
     assert "objects found" in format_summary("x", summary)

@@ -22,6 +22,7 @@ Figures (objects match at IoU >= 0.5 over pixels, each truth object to at most o
 from __future__ import annotations
 
 import json
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -69,8 +70,23 @@ class MaskFreeScores:
     part_pixels_right: int = 0
     rotation_errors: list[float] = field(default_factory=list)
     segment_ms: list[float] = field(default_factory=list)
+    truth_by_class: Counter = field(default_factory=Counter)  # truth class -> truth objects counted
+    found_by_class: Counter = field(default_factory=Counter)  # truth class -> of those, found
+    answers: Counter = field(default_factory=Counter)  # (truth class, answer or "none") -> found objects
 
-    def summary(self) -> dict[str, float]:
+    def per_class(self) -> dict[str, dict[str, Any]]:
+        """Per truth class: objects, found, found and answered right, and every answer given to its found ones."""
+        return {
+            name: {
+                "objects": n,
+                "found": self.found_by_class[name],
+                "right": self.answers[(name, name)],
+                "answers": {said: k for (truth, said), k in sorted(self.answers.items()) if truth == name},
+            }
+            for name, n in sorted(self.truth_by_class.items())
+        }
+
+    def summary(self) -> dict[str, Any]:
         def share(a: int, b: int) -> float:
             return a / b if b else float("nan")
 
@@ -88,6 +104,7 @@ class MaskFreeScores:
             "rotation_under_10": float((errors < 10).mean()) if errors.size else float("nan"),
             "objects": self.truth,
             "segment_ms_median": float(np.median(self.segment_ms)) if self.segment_ms else float("nan"),
+            "per_class": self.per_class(),
         }
 
 
@@ -147,6 +164,7 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
             continue
         half = (info.get("visible_fraction") or 0) >= 0.5
         scores.truth += 1
+        scores.truth_by_class[info["class"]] += 1
         scores.truth_half_visible += half
         candidates = [(iou[k, tid], k) for k in range(1, iou.shape[0]) if k not in taken]
         best_iou, best = max(candidates, default=(0.0, 0))
@@ -157,6 +175,8 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
         scores.found_half_visible += half
         obj = answer.objects[best - 1]
         said = _said(obj)
+        scores.found_by_class[info["class"]] += 1
+        scores.answers[(info["class"], said or "none")] += 1
         scores.class_right += said == info["class"]
         if info["class"] == UNKNOWN:
             scores.unknown_truth_found += 1
@@ -175,7 +195,7 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
     scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
 
 
-def evaluate_mask_free(model_path: str | Path, frames: str | Path, limit: int | None = None) -> dict[str, float]:
+def evaluate_mask_free(model_path: str | Path, frames: str | Path, limit: int | None = None) -> dict[str, Any]:
     """:class:`MaskFreeScores` summary of ``model_path`` over the frames of ``frames`` (at most ``limit``)."""
     perceiver = Perceiver(PartModel(model_path))
     scores = MaskFreeScores()
@@ -184,8 +204,8 @@ def evaluate_mask_free(model_path: str | Path, frames: str | Path, limit: int | 
     return scores.summary()
 
 
-def format_summary(name: str, summary: dict[str, float]) -> str:
-    """One markdown table row block of a summary."""
+def format_summary(name: str, summary: dict[str, Any]) -> str:
+    """A summary as markdown: the figures, then per truth class what was found and how it was answered."""
     rows = [
         ("objects found (IoU >= 0.5), recall", summary["recall"]),
         ("... of objects at least half visible", summary["recall_half_visible"]),
@@ -200,4 +220,11 @@ def format_summary(name: str, summary: dict[str, float]) -> str:
     lines = [f"### {name} ({summary['objects']} truth objects; segmentation {summary['segment_ms_median']:.1f} ms)"]
     lines += ["", "| measure | value |", "|---|---:|"]
     lines += [f"| {label} | {100 * value:.1f} % |" for label, value in rows]
+    lines += ["", "| truth class | objects | found | found, answered right | answers of the found (count) |"]
+    lines += ["|---|---:|---:|---:|---|"]
+    for cls, c in summary.get("per_class", {}).items():
+        answers = ", ".join(f"{said} {k}" for said, k in sorted(c["answers"].items(), key=lambda a: -a[1]))
+        found = f"{c['found']} ({100 * c['found'] / c['objects']:.0f}%)"
+        right = f"{c['right']} ({100 * c['right'] / c['found']:.0f}%)" if c["found"] else "0"
+        lines.append(f"| {cls} | {c['objects']} | {found} | {right} | {answers} |")
     return "\n".join(lines)
