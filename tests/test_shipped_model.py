@@ -39,7 +39,7 @@ def test_shipped_model_is_self_describing():
     model = PartModel(SHIPPED)
     assert model.metadata.name == "part-perception"
     assert set(model.metadata.heads) == {"object_class", "full_part", "reduced_part", "rotation"}
-    assert model.metadata.knows_unknown  # 1.3.0: the open taxonomy
+    assert model.metadata.knows_unknown  # since 1.3.0: the open taxonomy
     assert all(len(h) == 64 for h in model.metadata.data_hash.split("+"))  # one sha256 per training folder
     assert model.metadata.segmenter  # the parameters of the segmenter its training masks came from
 

@@ -3,7 +3,14 @@
 # model of training/recipe.sh fine-tuned on single-object and room scenes with segmenter masks.
 #
 #   MODEL=runs/part-net/part-perception.onnx training/recipe.sh   # the closed model (1.2.0's recipe) first
-#   training/open_recipe.sh          # defaults below: how the shipped 1.3.0 was made (see models/README.md)
+#   training/open_recipe.sh          # defaults below: the open model from it, as 1.3.0 was made
+#   FROM=runs/part-net-1.3/part-perception.onnx SINGLE_DATA=data/final-single3 ROOM_DATA=data/final-room3 \
+#       ROOM=5000 RUN=runs/part-net-1.4 VERSION=1.4.0 TRAIN_MIN=50 training/open_recipe.sh   # the shipped 1.4.0
+#
+# 1.4.0 is 1.3.0 fine-tuned once more on masks of the segmenter as it now serves (see models/README.md):
+# 1.3.0's own masks came from the segmenter before its room rules, so the first line no longer makes
+# exactly those; both lines train on the masks of today's segmenter. Measured for 1.4.0 (2026-12-15, quiet
+# machine): generation 4.9 + 10.7 min, training 50 min, the evaluations about 2 min.
 #
 # Steps: generate SINGLE single-object and ROOM room scenes, both with `--segmenter-masks` (rows made by
 # service.segmentation beside the corrupted-truth ones); fine-tune FROM (an exported closed model; its
