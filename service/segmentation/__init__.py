@@ -175,13 +175,17 @@ def _clear_support_pixels(
     for plane in support:
         height = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
         near |= np.abs(height) < _FOOT_BAND_M
+    # Pixels with a segment lie in labelled patches and their neighbours (``_to_pixels``): test those near a plane.
+    labelled = cv2.dilate((patch_segments > 0).view(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    rows, cols = np.nonzero(near & labelled)
     s = params.patch_px
-    band = np.zeros(segments.shape, dtype=np.uint8)
-    band[: near.shape[0] * s, : near.shape[1] * s] = _up(near.astype(np.uint8), s)
-    found = cv2.findNonZero(cv2.bitwise_and(band, (segments > 0).view(np.uint8)))
-    if found is None:
+    offsets = np.arange(s)
+    v = ((rows * s)[:, None, None] + offsets[None, :, None]).repeat(s, axis=2).ravel()
+    u = ((cols * s)[:, None, None] + offsets[None, None, :]).repeat(s, axis=1).ravel()
+    inside = segments[v, u] > 0
+    v, u = v[inside], u[inside]
+    if v.size == 0:
         return object_ids
-    u, v = found.reshape(-1, 2).T
     depth = z[v, u]
     x = (u.astype(np.float32) - np.float32(intrinsics.cx)) * depth / np.float32(intrinsics.fx)
     y = (v.astype(np.float32) - np.float32(intrinsics.cy)) * depth / np.float32(intrinsics.fy)
