@@ -24,7 +24,8 @@ _DEFAULT = Intrinsics()
 
 
 class PerceiveOptions(BaseModel):
-    """Camera intrinsics (pixels), depth scale (depth units per metre), object grouping and ``top_k``."""
+    """Camera intrinsics (pixels), depth scale (depth units per metre), object grouping, ``top_k``,
+    ``unknown_below`` and ``return_segmentation``."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -54,6 +55,15 @@ class PerceiveOptions(BaseModel):
         examples=[[[1, 2, 3], [4, 5]]],
     )
     top_k: int = Field(default=3, ge=1, le=len(FULL_PARTS), description="Full-part candidates listed per part.")
+    unknown_below: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=1.0,
+        allow_inf_nan=False,
+        description="Answer `unknown` for an object whose winning class has a vote share below this (its `votes` "
+        "stay as they are; `probability` is then the vote share of `unknown`). 0 = the model's own answer. For a "
+        "robot that would rather miss an object than act on a wrong one; needs a model that knows `unknown`.",
+    )
     return_segmentation: bool = Field(
         default=False,
         description="Also answer the segment mask (`segmentation`) when `segments` was sent; a frame sent "

@@ -27,7 +27,7 @@ from service.crops import CROP_SIZE, crop_object, normalise, part_inputs, square
 from service.errors import FieldError
 from service.fusion import fuse_rotation, part_weights, vote_object_class
 from service.imaging import MAX_PIXELS, decode_depth, decode_intensity, decode_segments
-from service.labels import part_classes
+from service.labels import UNKNOWN, part_classes
 from service.model import ModelError, PartModel
 from service.options import PerceiveOptions
 from service.results import (
@@ -301,11 +301,15 @@ class Perceiver:
     def _stages(self, frame: Frame | EncodedFrame, objects, top_k, return_segmentation: bool) -> _Stages:
         t_start = time.perf_counter()
         timings: dict[str, float] = {}
+        unknown_below = 0.0
         if isinstance(frame, EncodedFrame):
             options = frame.options
             objects = options.objects if objects is None else objects
             top_k = options.top_k if top_k is None else top_k
             return_segmentation = options.return_segmentation or return_segmentation
+            unknown_below = options.unknown_below
+            if unknown_below > 0 and not self.meta.knows_unknown:
+                raise FieldError("options.unknown_below", "needs a model that knows `unknown`; this one has 8 classes")
             limit = self.limits.max_pixels
             t0 = time.perf_counter()
             decodes = [_Run(decode_intensity, (frame.rgb, limit)), _Run(decode_depth, (frame.depth, limit))]
@@ -349,7 +353,7 @@ class Perceiver:
         timings.update(preprocess=preprocess_ms, queue=queue_ms, model=model_ms)
         outputs = {h: np.concatenate([p[h] for p in parts]) for h in parts[0]} if parts else self._no_outputs()
         prepared.timings_ms.update(timings)
-        response = self.postprocess(prepared, outputs, top_k)
+        response = self.postprocess(prepared, outputs, top_k, unknown_below)
         if encode:  # no chunk to encode it beside
             segmentation = yield encode[0]
         response.segmentation = segmentation
@@ -488,10 +492,13 @@ class Perceiver:
 
     # -- postprocess ------------------------------------------------------------------------------
 
-    def postprocess(self, prepared: Prepared, outputs: Outputs, top_k: int = 3) -> PerceptionResponse:
-        """Turn the model's outputs for the prepared parts (rows in order) into the response."""
+    def postprocess(
+        self, prepared: Prepared, outputs: Outputs, top_k: int = 3, unknown_below: float = 0.0
+    ) -> PerceptionResponse:
+        """Turn the model's outputs for the prepared parts (rows in order) into the response; objects whose winning
+        class has a vote share under ``unknown_below`` are answered ``unknown`` (models that know it)."""
         t0 = time.perf_counter()
-        results = [self._object_result(obj, outputs, top_k) for obj in prepared.objects]
+        results = [self._object_result(obj, outputs, top_k, unknown_below) for obj in prepared.objects]
         timings = dict(prepared.timings_ms)
         timings["postprocess"] = (time.perf_counter() - t0) * 1000
         return PerceptionResponse(
@@ -501,7 +508,7 @@ class Perceiver:
             timings_ms=timings,
         )
 
-    def _object_result(self, obj: _Object, outputs: Outputs, top_k: int) -> ObjectResult:
+    def _object_result(self, obj: _Object, outputs: Outputs, top_k: int, unknown_below: float = 0.0) -> ObjectResult:
         full = outputs["full_part"]
         rows = np.array(obj.rows, dtype=np.int64)
         pix = np.array([p.pixels for p in obj.parts if p.row is not None])
@@ -515,6 +522,8 @@ class Perceiver:
         if rows.size:
             votes = vote_object_class(full[rows], weights, self.part_classes)
             best = int(np.argmax(votes))
+            if votes[best] < unknown_below and self.meta.knows_unknown:
+                best = self.meta.classes.index(UNKNOWN)
             object_class = ObjectClassResult(
                 label=self.meta.classes[best],
                 probability=float(votes[best]),

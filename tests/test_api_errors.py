@@ -75,6 +75,8 @@ def test_empty_mask(client):
         ({"depth_scale": 0}, "options.depth_scale", "greater than or equal to 0.001"),
         ({"top_k": 0}, "options.top_k", "greater than or equal to 1"),
         ({"top_k": 29}, "options.top_k", "less than or equal to 28"),
+        ({"unknown_below": 1.5}, "options.unknown_below", "less than or equal to 1"),
+        ({"unknown_below": -0.1}, "options.unknown_below", "greater than or equal to 0"),
         ({"colour": True}, "options.colour", "extra"),
         ({"cx": "left"}, "options.cx", "number"),
         ("{not json", "options", "json"),
@@ -168,3 +170,8 @@ def test_errors_do_not_leak_into_the_next_request(client):
     again = client.post("/v1/perceive", **multipart(FILES)).json()
     assert again["objects"] == ok["objects"]
     assert json.dumps(again).count('segment_id"') == 2
+
+
+def test_unknown_below_with_a_model_of_the_8_classes_is_refused_naming_the_option(client):
+    # the client serves the tiny model of the 8 classes: it has no `unknown` to answer
+    _error(client.post("/v1/perceive", **multipart(FILES, {"unknown_below": 0.5})), 422, "options.unknown_below", "8")

@@ -220,3 +220,29 @@ def test_warm_start_from_onnx_answers_as_the_source_before_training(closed_model
             assert (got.argmax(1) == want.argmax(1)).mean() > 0.9
     with pytest.raises(ValueError, match="rotation"):
         warm_start(PartNet(NetConfig(in_channels=6, rotation_bins=72)), source)
+
+
+def test_unknown_below_answers_unknown_for_a_weak_vote_and_keeps_the_votes(closed_model):
+    """``options.unknown_below``: an object whose winning vote share is under it is answered ``unknown``."""
+    import dataclasses
+
+    from service.errors import FieldError
+
+    files = next(f for f in list_frames(Path(__file__).parent / "data" / "real") if f.name == "pcl-office-chair")
+    request = load_request(files)
+    perceiver = Perceiver(PartModel(SHIPPED))
+    plain = perceiver.perceive(encoded_frame(request)).objects[0].object_class
+    assert plain.label == "chair" and plain.probability < 1.0
+
+    def answer(threshold: float):
+        frame = encoded_frame(dataclasses.replace(request, options={**request.options, "unknown_below": threshold}))
+        return perceiver.perceive(frame).objects[0].object_class
+
+    kept = answer(plain.probability - 1e-6)
+    assert (kept.label, kept.probability) == (plain.label, plain.probability)
+    weak = answer(min(plain.probability + 1e-6, 1.0))
+    assert weak.label == "unknown" and weak.votes == plain.votes and weak.probability == plain.votes["unknown"]
+    with pytest.raises(FieldError, match="unknown_below"):  # a model of the 8 classes cannot answer it
+        Perceiver(PartModel(closed_model)).perceive(
+            encoded_frame(dataclasses.replace(request, options={**request.options, "unknown_below": 0.5}))
+        )
