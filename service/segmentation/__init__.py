@@ -27,7 +27,7 @@ from service.segmentation.objects import find_objects
 from service.segmentation.params import SegmenterParams
 from service.segmentation.parts import split_parts
 from service.segmentation.patches import PatchGrid, build_patches
-from service.segmentation.planes import Plane, find_planes, is_raised
+from service.segmentation.planes import Plane, find_planes, is_raised, near_planes
 
 __all__ = ["Plane", "SegmenterParams", "Segmentation", "segment_frame"]
 
@@ -171,10 +171,7 @@ def _clear_support_pixels(
     support = [p for p in planes if not is_raised(p.normal, p.offset, planes[0], params)]
     if not support:
         return object_ids
-    near = ~grid.valid
-    for plane in support:
-        height = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
-        near |= np.abs(height) < _FOOT_BAND_M
+    near = near_planes(grid, support, _FOOT_BAND_M) | ~grid.valid
     # Pixels with a segment lie in labelled patches and their neighbours (``_to_pixels``): test those near a plane.
     labelled = cv2.dilate((patch_segments > 0).view(np.uint8), np.ones((3, 3), np.uint8)) > 0
     rows, cols = np.nonzero(near & labelled)

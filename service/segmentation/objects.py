@@ -29,7 +29,7 @@ import numpy as np
 from service.segmentation.graph import components, relabel
 from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid
-from service.segmentation.planes import Plane, fit_plane, is_raised
+from service.segmentation.planes import Plane, fit_plane, is_raised, near_planes
 
 
 def find_objects(
@@ -60,7 +60,7 @@ def find_objects(
     touches = (np.bincount(ids, weights=outline.ravel(), minlength=count + 1) > 0) & ~is_top
     support_planes = [plane for k, plane in enumerate(planes) if k not in raised]
     if support_planes and touches[keep].any():
-        near = _near_planes(grid, support_planes, params.sliver_distance_m)
+        near = near_planes(grid, support_planes, params.sliver_distance_m)
         near_share = np.bincount(ids, weights=near.ravel(), minlength=count + 1) / np.maximum(
             np.bincount(ids, minlength=count + 1), 1
         )
@@ -176,14 +176,6 @@ def _stands_on(points: np.ndarray, top: tuple[np.ndarray, float], params) -> boo
     return bool(np.quantile(points @ normal + offset, 0.8) > params.table_above_m)
 
 
-def _near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:
-    near = np.zeros(grid.valid.shape, dtype=bool)
-    for plane in planes:
-        d = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
-        near |= np.abs(d) < distance_m
-    return near & grid.valid
-
-
 def _groups(labels: np.ndarray, count: int) -> tuple[np.ndarray, np.ndarray]:
     """Flat patch indices sorted by object id, and where each id 0..count starts in them (count + 2)."""
     ids = labels.ravel()
@@ -288,10 +280,7 @@ def _join_occluded(
         """The table-top regions of the object ``host`` belongs to."""
         return np.flatnonzero(mapping[first_top + 1 :] == mapping[host]) + first_top + 1
 
-    band = params.outline_band_px // params.patch_px
-    sides = outline.copy()
-    sides[:band] = False  # the outline but its top band: cut below or beside, an object's foot may be out of view
-    on_sides = np.bincount(ids[sides.ravel()], minlength=count + 1) > 0
+    on_sides = np.bincount(ids[_outline_sides(outline, params).ravel()], minlength=count + 1) > 0
 
     def overhangs(host: int, fragment: int, host_uv: np.ndarray, fragment_uv: np.ndarray, margin: float) -> bool:
         """Whether ``host`` hangs over ``fragment`` with its connection out of view: ``fragment`` stands on the first
@@ -356,10 +345,7 @@ def _join_floating(
     )
     lowest[~np.isfinite(lowest)] = np.nan
     # Cut by the image border below or beside it, what holds it up may be out of view; cut above, it still shows.
-    band = params.outline_band_px // params.patch_px
-    sides = outline.copy()
-    sides[:band] = False
-    on_outline = np.bincount(mapped[sides], minlength=count + 1) > 0
+    on_outline = np.bincount(mapped[_outline_sides(outline, params)], minlength=count + 1) > 0
     floating = (np.nan_to_num(lowest, nan=-np.inf) > params.float_min_height_m) & ~on_outline
     floating[0] = False
     if not floating.any():
@@ -418,10 +404,7 @@ def _join_cut_legs(
     ``legs_join_m`` of each other (a table's or a chair's legs under a top or seat out of view; 0 = off)."""
     if params.legs_join_m <= 0:
         return mapping
-    band = params.outline_band_px // params.patch_px
-    top_band = np.zeros(outline.shape, dtype=bool)
-    top_band[:band] = outline[:band]
-    top_band = top_band.ravel()
+    top_band = (outline & ~_outline_sides(outline, params)).ravel()
     height = (grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)).ravel()
     uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
     legs = []
@@ -438,6 +421,14 @@ def _join_cut_legs(
             if np.linalg.norm(centre - other_centre) < params.legs_join_m and mapping[leg] != mapping[other]:
                 mapping[mapping == mapping[leg]] = mapping[other]
     return mapping
+
+
+def _outline_sides(outline: np.ndarray, params: SegmenterParams) -> np.ndarray:
+    """(R, C) bool: the frame's outline but its top band (the patches within ``outline_band_px`` of the image's
+    sides and bottom): an object cut there may have its foot, or what holds it up, out of view."""
+    sides = outline.copy()
+    sides[: params.outline_band_px // params.patch_px] = False
+    return sides
 
 
 def _object_cells(groups: tuple[np.ndarray, np.ndarray], mapping: np.ndarray, k: int) -> np.ndarray:

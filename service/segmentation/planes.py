@@ -152,6 +152,15 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
     return normal.astype(np.float32), np.float32(-normal @ centre)
 
 
+def near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:
+    """(R, C) bool: valid patches whose centroid lies within ``distance_m`` (metres) of any of ``planes``."""
+    near = np.zeros(grid.valid.shape, dtype=bool)
+    for plane in planes:
+        d = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
+        near |= np.abs(d) < distance_m
+    return near & grid.valid
+
+
 def _reaches_outline(cells: np.ndarray, outline: np.ndarray) -> bool:
     """Whether the largest connected piece of the patches ``cells`` (flat indices) touches the frame's outline."""
     members = np.zeros(outline.size, dtype=np.uint8)
