@@ -71,20 +71,16 @@ class MaskFreeScores:
     rotation_errors: list[float] = field(default_factory=list)
     segment_ms: list[float] = field(default_factory=list)
     truth_by_class: Counter = field(default_factory=Counter)  # truth class -> truth objects counted
-    found_by_class: Counter = field(default_factory=Counter)  # truth class -> of those, found
     answers: Counter = field(default_factory=Counter)  # (truth class, answer or "none") -> found objects
 
     def per_class(self) -> dict[str, dict[str, Any]]:
         """Per truth class: objects, found, found and answered right, and every answer given to its found ones."""
-        return {
-            name: {
-                "objects": n,
-                "found": self.found_by_class[name],
-                "right": self.answers[(name, name)],
-                "answers": {said: k for (truth, said), k in sorted(self.answers.items()) if truth == name},
-            }
-            for name, n in sorted(self.truth_by_class.items())
-        }
+        out = {}
+        for name, n in sorted(self.truth_by_class.items()):
+            answers = {said: k for (truth, said), k in sorted(self.answers.items()) if truth == name}
+            found, right = sum(answers.values()), answers.get(name, 0)
+            out[name] = {"objects": n, "found": found, "right": right, "answers": answers}
+        return out
 
     def summary(self) -> dict[str, Any]:
         def share(a: int, b: int) -> float:
@@ -175,7 +171,6 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
         scores.found_half_visible += half
         obj = answer.objects[best - 1]
         said = _said(obj)
-        scores.found_by_class[info["class"]] += 1
         scores.answers[(info["class"], said or "none")] += 1
         scores.class_right += said == info["class"]
         if info["class"] == UNKNOWN:
