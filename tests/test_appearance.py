@@ -52,8 +52,26 @@ def test_each_texture_has_mean_about_one(kind):
     assert (t.std() == 0) == (kind == "none")
 
 
+def test_each_region_takes_its_own_colour_and_pixels_without_surface_stay_grey():
+    intensity, parts = _scene()
+    parts = parts.astype(np.int32) * 1000  # instance-labelled regions: large, sparse ids
+    depth = np.full(intensity.shape, 1500, np.uint16)
+    depth[:, :10] = 0  # no surface: the sky of a render
+    plain = AppearanceConfig(
+        enabled=True, texture_strength=(0.0, 0.0), label_probability=0.0, saturation=(0.6, 0.6), light_tint=0.0,
+        gain=(1.0, 1.0), gamma=(1.0, 1.0), sensor_noise=(0.0, 0.0), blur_px=(0.01, 0.01),
+    )  # fmt: skip
+    _, bgr = randomise_appearance(intensity, parts, np.random.default_rng(3), plain, depth)
+    assert (bgr[:, :10] == 140).all()
+    colours = [np.unique(bgr[25:95, u0:u1].reshape(-1, 3), axis=0) for u0, u1 in ((45, 75), (85, 115))]
+    assert all(len(c) == 1 for c in colours) and not np.array_equal(colours[0], colours[1])
+    assert not np.array_equal(colours[0][0], [140, 140, 140])
+
+
 def test_bad_input_is_refused():
     with pytest.raises(ValueError, match="shape"):
         randomise_appearance(np.zeros((4, 4), np.uint8), np.zeros((4, 5), np.int16), np.random.default_rng(0))
+    with pytest.raises(ValueError, match="part_index"):
+        randomise_appearance(np.zeros((4, 4), np.uint8), np.full((4, 4), -1, np.int16), np.random.default_rng(0))
     with pytest.raises(ValueError, match="unknown texture"):
         texture(np.random.default_rng(0), (4, 4), "marble", 0.1, 2.0)

@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -148,3 +151,18 @@ def test_coseg_frames(tmp_path):
     truth = json.loads(Path(f"{names[0]}.truth.json").read_text())
     assert truth["class"] == "chair" and truth["instance"].startswith("coseg/")
     assert set(truth["parts"].values()) <= {"chair.leg", "chair.seat", "chair.back"}
+
+
+def test_a_generating_process_runs_blas_on_one_thread():
+    """Idle BLAS threads spin on the cores the other workers need: each generating process keeps one."""
+    code = (
+        "from threadpoolctl import threadpool_info\n"
+        "from training import data_engine\n"
+        "blas = lambda: sorted({p['num_threads'] for p in threadpool_info() if p['user_api'] == 'blas'})\n"
+        "before = blas()\n"
+        "data_engine._worker_init()\n"
+        "print(before, blas())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")} | {"OPENBLAS_NUM_THREADS": "2"}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, check=True)
+    assert out.stdout.strip() == "[2] [1]"

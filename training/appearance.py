@@ -10,8 +10,9 @@ upload (:func:`service.imaging.decode_intensity`: OpenCV's BGR to grey), in this
    smooth noise, stripes, wood grain (warped rings) or none; and on some parts a printed label (a light
    rectangle with rows of dark marks, as text on packaging).
 3. Coloured light: a gain per channel around 1.
-4. Camera: gain (exposure), gamma, Gaussian sensor noise, then a slight blur (optics and demosaicing, so
-   the noise is not independent per pixel as in a raw render), 8-bit rounding.
+4. Camera: gain (exposure), gamma, Gaussian sensor noise (a window of :func:`training.kinect.standard_normal`'s
+   fixed pool of draws, as the depth noise), then a slight blur (optics and demosaicing, so the noise is not
+   independent per pixel as in a raw render), 8-bit rounding.
 
 Pixels: (u, v) = (column, row). Grey levels 0-255. Everything is drawn from ``rng``; the same draws give
 the same image. Fitted to the real frames' statistics (``part-train realism``; figures in
@@ -28,8 +29,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
-from training.kinect import smooth_normal
+from training.kinect import smooth_normal, standard_normal
 
 TEXTURES: tuple[str, ...] = ("none", "noise", "stripes", "wood")
 
@@ -79,7 +81,7 @@ def texture(rng: np.random.Generator, shape: tuple[int, int], kind: str, strengt
     if kind == "noise":
         return 1.0 + strength * smooth_normal(rng, shape, max(int(scale / 2), 1))
     theta = rng.uniform(0, np.pi)
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    v, u = np.arange(h, dtype=np.float32)[:, None], np.arange(w, dtype=np.float32)[None, :]
     along = u * np.float32(np.cos(theta)) + v * np.float32(np.sin(theta))
     if kind == "stripes":
         return 1.0 + strength * np.sin(along * np.float32(2 * np.pi / scale)).astype(np.float32)
@@ -124,30 +126,42 @@ def randomise_appearance(
     where given, pixels without a surface (the sky of a render) keep a flat colour."""
     if intensity.shape != part_index.shape:
         raise ValueError(f"intensity {intensity.shape} and part_index {part_index.shape} differ in shape")
-    shading = intensity.astype(np.float32)
-    colour = np.repeat(shading[:, :, None], 3, axis=2)
+    if part_index.size and part_index.min() < 0:
+        raise ValueError("part_index must be >= 0")
     surface = np.ones(intensity.shape, bool) if depth_mm is None else depth_mm > 0
-    for region in np.unique(part_index):
-        mask = (part_index == region) & surface
-        vv, uu = np.nonzero(mask)
-        if len(vv) == 0:
+    # Each region's pixels with a surface, labelled region + 1; their boxes in one pass over the image. The
+    # regions are disjoint: each pixel takes one texture factor and the colour gains of its region. Colour
+    # planes (B, G, R) are kept apart, one contiguous (H, W) image each, until the 8-bit image is made.
+    labels = np.where(surface, part_index.astype(np.int32) + 1, 0)
+    factor_image = np.ones(intensity.shape, np.float32)
+    gain_image = np.ones((3, *intensity.shape), np.float32)  # pixels without a surface keep their grey
+    for region, box in enumerate(ndimage.find_objects(labels)):
+        if box is None:
             continue
-        v0, v1, u0, u1 = vv.min(), vv.max() + 1, uu.min(), uu.max() + 1
-        box = (v1 - v0, u1 - u0)
+        shape = (box[0].stop - box[0].start, box[1].stop - box[1].start)
         kind = TEXTURES[int(rng.integers(len(TEXTURES)))]
         strength = _uniform(rng, config.texture_strength if region > 0 else config.support_texture_strength)
-        factor = texture(rng, box, kind, strength, _uniform(rng, config.texture_scale_px))
+        factor = texture(rng, shape, kind, strength, _uniform(rng, config.texture_scale_px))
         if region > 0 and rng.random() < config.label_probability:
-            factor = factor * _label(rng, box)
+            factor = factor * _label(rng, shape)
         gains = _colour(rng, _uniform(rng, config.saturation))
-        local = mask[v0:v1, u0:u1]
-        patch = colour[v0:v1, u0:u1]
-        patch[local] *= (np.clip(factor[local], 0.05, None)[:, None] * gains[None, :]).astype(np.float32)
+        local = labels[box] == region + 1
+        np.copyto(factor_image[box], np.clip(factor, 0.05, None), where=local)
+        for plane, g in zip(gain_image, gains, strict=True):
+            np.copyto(plane[box], g, where=local)
     light = 1.0 + rng.uniform(-config.light_tint, config.light_tint, 3).astype(np.float32)
     gain, gamma = _uniform(rng, config.gain), _uniform(rng, config.gamma)
-    colour *= light * np.float32(gain)
-    colour = 255.0 * np.clip(colour / 255.0, 0.0, 1.0) ** np.float32(1.0 / gamma)
-    colour += rng.standard_normal(colour.shape, dtype=np.float32) * np.float32(_uniform(rng, config.sensor_noise))
-    colour = cv2.GaussianBlur(colour, (0, 0), _uniform(rng, config.blur_px))
-    bgr = np.clip(np.rint(colour), 0, 255).astype(np.uint8)
+    exposure = light * np.float32(gain)
+    noise = standard_normal(rng, gain_image.shape) * np.float32(_uniform(rng, config.sensor_noise))
+    sigma = _uniform(rng, config.blur_px)
+    shading = intensity.astype(np.float32)
+    planes = []
+    for c in range(3):
+        plane = shading * (factor_image * gain_image[c])
+        plane *= exposure[c]
+        plane = 255.0 * np.clip(plane / 255.0, 0.0, 1.0) ** np.float32(1.0 / gamma)
+        plane += noise[c]
+        plane = cv2.GaussianBlur(plane, (0, 0), sigma)
+        planes.append(np.clip(np.rint(plane), 0, 255).astype(np.uint8))
+    bgr = cv2.merge(planes)
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY), bgr
