@@ -231,7 +231,7 @@ def _join_occluded(
     patches = np.bincount(ids, minlength=count + 1)
     depth = np.bincount(ids, weights=grid.points[..., 2].ravel(), minlength=count + 1) / np.maximum(patches, 1)
     order, starts = groups
-    height = grid.points.reshape(-1, 3) @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
+    height = ground.distance(grid.points.reshape(-1, 3))
     top = _region_extreme(height, order, starts, np.maximum)  # how high each region reaches above the first plane
     bottom = _region_extreme(height, order, starts, np.minimum)
 
@@ -337,7 +337,7 @@ def _join_floating(
     mapped = np.take(mapping, labels)
     count = len(mapping) - 1
     # Cheap tests first: off the outline and its lowest patch above the first plane.
-    height = grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)
+    height = ground.distance(grid.points)
     order, starts = groups
     lowest = np.full(count + 1, np.inf, dtype=np.float32)  # per object, from its regions' lowest patches
     np.minimum.at(
@@ -405,7 +405,7 @@ def _join_cut_legs(
     if params.legs_join_m <= 0:
         return mapping
     top_band = (outline & ~_outline_sides(outline, params)).ravel()
-    height = (grid.points @ np.asarray(ground.normal, dtype=np.float32) + np.float32(ground.offset)).ravel()
+    height = ground.distance(grid.points).ravel()
     uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
     legs = []
     for k in np.unique(mapping):

@@ -40,6 +40,10 @@ class Plane:
     def to_dict(self) -> dict:
         return {"normal": list(self.normal), "offset_m": self.offset, "pixels": self.pixels}
 
+    def distance(self, points: np.ndarray) -> np.ndarray:
+        """Signed distance (metres, float32; > 0 on the camera's side) of ``points`` (..., 3) from the plane."""
+        return points @ np.asarray(self.normal, dtype=np.float32) + np.float32(self.offset)
+
 
 def outline_mask(valid: np.ndarray, band: int) -> np.ndarray:
     """(R, C) bool: valid patches on the frame's outline, within ``band`` patches of the grid border (a
@@ -156,8 +160,7 @@ def near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.n
     """(R, C) bool: valid patches whose centroid lies within ``distance_m`` (metres) of any of ``planes``."""
     near = np.zeros(grid.valid.shape, dtype=bool)
     for plane in planes:
-        d = grid.points @ np.asarray(plane.normal, dtype=np.float32) + np.float32(plane.offset)
-        near |= np.abs(d) < distance_m
+        near |= np.abs(plane.distance(grid.points)) < distance_m
     return near & grid.valid
 
 
