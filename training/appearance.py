@@ -138,17 +138,16 @@ def randomise_appearance(
     for region, box in enumerate(ndimage.find_objects(labels)):
         if box is None:
             continue
-        shape = (box[0].stop - box[0].start, box[1].stop - box[1].start)
+        window = labels[box]
         kind = TEXTURES[int(rng.integers(len(TEXTURES)))]
         strength = _uniform(rng, config.texture_strength if region > 0 else config.support_texture_strength)
-        factor = texture(rng, shape, kind, strength, _uniform(rng, config.texture_scale_px))
+        factor = texture(rng, window.shape, kind, strength, _uniform(rng, config.texture_scale_px))
         if region > 0 and rng.random() < config.label_probability:
-            factor = factor * _label(rng, shape)
+            factor = factor * _label(rng, window.shape)
         gains = _colour(rng, _uniform(rng, config.saturation))
-        local = labels[box] == region + 1
+        local = window == region + 1
         np.copyto(factor_image[box], np.clip(factor, 0.05, None), where=local)
-        for plane, g in zip(gain_image, gains, strict=True):
-            np.copyto(plane[box], g, where=local)
+        np.copyto(gain_image[(slice(None), *box)], gains[:, None, None], where=local)
     light = 1.0 + rng.uniform(-config.light_tint, config.light_tint, 3).astype(np.float32)
     gain, gamma = _uniform(rng, config.gain), _uniform(rng, config.gamma)
     exposure = light * np.float32(gain)
