@@ -129,6 +129,39 @@ def test_legs_under_a_top_out_of_view_are_one_object():
     assert scores.found == 1 and scores.predicted == 1, scores.summary()
 
 
+@pytest.mark.parametrize("strip_m", [0.02, 0.0])
+def test_the_ground_is_the_floor_when_a_wall_is_the_largest_plane_and_a_table_seen_edge_on_is_one_object(strip_m):
+    wall = ((-4.0, 3.0, 0.0), (4.0, 3.1, 4.0))  # fills most of the view of a low camera looking almost level
+    depth, which = render([wall, *TABLE], cam=camera(height=0.9, tilt_deg=8.0))
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(strip_spread_m=strip_m))
+    assert (which == 1).sum() > (which == 0).sum()  # the wall shows more than the floor
+    assert seg.planes[0].normal[1] < -0.3  # the ground faces up in the image, the wall does not
+    table = np.isin(which, range(2, len(TABLE) + 2)).astype(np.int32)
+    scores = score_objects(object_ids(seg.segments, seg.objects), table)
+    if strip_m:  # the top's upper face, seen at a grazing angle, breaks into strips that join its front edge
+        assert scores.found == 1 and scores.predicted == 1, scores.summary()
+    else:
+        assert scores.predicted > 1, scores.summary()
+
+
+#: A round-ish table (a 0.8 x 0.6 m top 0.05 m thick) on four thin legs.
+THIN_TOP_TABLE = [((-0.4, 2.4, 0.65), (0.4, 3.0, 0.7))] + [
+    ((x, y, 0.0), (x + 0.03, y + 0.03, 0.65)) for x in (-0.35, 0.32) for y in (2.45, 2.92)
+]
+
+
+@pytest.mark.parametrize("gap_m", [0.1, 0.0])
+def test_a_tables_far_legs_under_its_top_seen_edge_on_join_it(gap_m):
+    cam = camera(height=0.75, tilt_deg=10.0)  # the top's upper face at a grazing angle: its front face shows
+    depth, which = render(THIN_TOP_TABLE, cam=cam)
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(post_gap_m=gap_m))
+    scores = score_objects(object_ids(seg.segments, seg.objects), (which > 0).astype(np.int32))
+    if gap_m:
+        assert scores.found == 1 and scores.predicted == 1, scores.summary()
+    else:  # without the rule the far legs stay objects of their own
+        assert scores.predicted > 1, scores.summary()
+
+
 def test_a_wall_is_support_but_a_cupboard_front_with_floor_behind_it_is_an_object():
     wall = ((-3.0, 3.5, 0.0), (3.0, 3.6, 3.0))
     cupboard = ((-0.6, 2.0, 0.0), (0.6, 2.4, 1.6))  # its front fills much of the view, the floor shows beyond

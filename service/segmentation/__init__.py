@@ -45,7 +45,7 @@ class Segmentation:
     segments: np.ndarray
     #: The segment ids of each object found, objects largest first.
     objects: list[list[int]]
-    #: The support planes found, largest first (camera frame, metres).
+    #: The support planes found, the ground first, then in the order found (camera frame, metres).
     planes: list[Plane]
     #: Milliseconds per stage: patches, planes, objects, parts, pixels, total.
     timings_ms: dict[str, float] = field(default_factory=dict)

@@ -13,6 +13,9 @@ their neighbour join it, whatever their size, when their footprint lies within i
 ``join_below_margin_m``, and, if behind it, when they reach at least ``join_below_behind_m`` less high. A region
 standing on the first plane joins the region next to it that hangs over it with their connection out of view (more
 than ``overhang_gap_m`` between its top and the upper one's lowest patch; an office chair's base under its seat).
+A post (a slim region standing on the first plane) joins the object just above its top in the image that meets its
+upper end (``post_gap_m``: a table's far legs under the front rim of a top seen edge-on), and a flat strip joins
+the neighbour whose top it continues (``strip_spread_m``: the top's upper face at a grazing angle).
 
 Table tops (raised planes, ``planes.is_raised``) are support for what stands on them, and objects themselves
 (tables are objects): each connected piece of at least ``table_min_area_m2`` becomes a region, and the regions
@@ -74,6 +77,8 @@ def find_objects(
     if planes:
         mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], count - n_tops, outline, params)
         mapping = _join_floating(grid, labels, groups, mapping, support, outline, planes[0], params)
+        mapping = _join_posts(grid, labels, groups, mapping, planes[0], params)
+        mapping = _join_top_strips(grid, labels, groups, mapping, planes[0], params)
         mapping = _join_cut_legs(grid, groups, mapping, outline, planes[0], params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
@@ -388,6 +393,132 @@ def _join_floating(
         if best:
             mapping[mapping == k] = mapping[best] if mapping[best] else best
     return mapping
+
+
+def _join_posts(
+    grid: PatchGrid,
+    labels: np.ndarray,
+    groups: tuple[np.ndarray, np.ndarray],
+    mapping: np.ndarray,
+    ground: Plane,
+    params: SegmenterParams,
+) -> np.ndarray:
+    """``mapping`` with posts joined to the object whose underside their top meets (see ``post_gap_m``).
+
+    A post: an object whose footprint on the first plane is at most ``post_max_width_m`` wide (the shorter side of
+    its smallest enclosing rectangle: depth noise stretches a far leg's footprint along the view, not across) and
+    whose lowest patch lies within ``post_foot_m`` of the plane (its foot's patches may have gone to the plane).
+    Its top: the highest patch of each of its columns in the image. It joins the object holding, within
+    ``post_look_patches`` rows above those tops, patches that lie from the post's top height (less
+    ``float_min_height_m``) up to ``post_gap_m`` above it and no farther from the camera than the post's top (plus
+    the depth-jump threshold), in at least half of its columns; of several, the one holding most. The upper object
+    occludes the post's upper end or rests on it: a table's far legs under the front rim of its top seen edge-on.
+    The host's own footprint is not tested: seen edge-on, a top shows only its front face.
+    """
+    if params.post_gap_m <= 0 or params.post_look_patches < 1:
+        return mapping
+    height = ground.distance(grid.points)
+    low, high = _object_extremes(height, groups, mapping)
+    # A cheap bound before the rectangle test: the span across the view (camera x), at most 5 widths (a slanted or
+    # obliquely seen leg spans more than its width; tighter bounds lost joins that count on room frames).
+    left, right = _object_extremes(grid.points[..., 0], groups, mapping)
+    posts = np.flatnonzero((low <= params.post_foot_m) & (right - left <= 5 * params.post_max_width_m))
+    if not posts.size:
+        return mapping
+    mapped = np.take(mapping, labels)
+    z = grid.points[..., 2]
+    uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
+    rows, cols = labels.shape
+    look = params.post_look_patches
+    size = np.bincount(mapped.ravel(), minlength=len(mapping))
+    for k in posts[np.argsort(size[posts], kind="stable")]:
+        if mapping[k] != k:
+            continue
+        cells = _object_cells(groups, mapping, k)
+        if len(cells) < 3 or min(cv2.minAreaRect(uv[cells].astype(np.float32))[1]) > params.post_max_width_m:
+            continue
+        top_row = np.full(cols, rows, dtype=np.int64)
+        np.minimum.at(top_row, cells % cols, cells // cols)
+        columns = np.flatnonzero(top_row < rows)
+        top = top_row[columns]
+        reach = z[top, columns] + grid.jump[top, columns]
+        # (look, n): the patches 1..look rows above each column's top
+        r = top[None, :] - np.arange(1, look + 1)[:, None]
+        inside = r >= 0
+        r = np.maximum(r, 0)
+        c = np.broadcast_to(columns, r.shape)
+        owner, h = mapped[r, c], height[r, c]
+        ok = (
+            inside
+            & (owner > 0)
+            & (owner != k)
+            & (h >= high[k] - params.float_min_height_m)
+            & (h <= high[k] + params.post_gap_m)
+            & (z[r, c] <= reach[None, :])
+        )
+        if not ok.any():
+            continue
+        votes = np.bincount(np.unique(owner[ok] * cols + c[ok]) // cols)  # a host counts once a column
+        tied = np.flatnonzero(votes == votes.max())
+        host = int(tied[np.argmax(size[tied])])  # of hosts with as many votes, the largest
+        if votes[host] >= 0.5 * len(columns):
+            mapping[mapping == k] = mapping[host]
+            mapped[mapped == k] = mapping[host]
+            size[mapping[host]] += size[k]
+    return mapping
+
+
+def _join_top_strips(
+    grid: PatchGrid,
+    labels: np.ndarray,
+    groups: tuple[np.ndarray, np.ndarray],
+    mapping: np.ndarray,
+    ground: Plane,
+    params: SegmenterParams,
+) -> np.ndarray:
+    """``mapping`` with flat strips joined to the neighbouring object whose top they continue: objects whose patches
+    all lie within ``strip_spread_m`` of one height, more than ``post_foot_m`` above the first plane, join the
+    largest object within two patches of them in the image whose highest patch lies within ``strip_spread_m`` of
+    that height (0 = off). A table top seen at a grazing angle, too small for a plane, breaks at depth jumps into
+    strips behind its front edge; a book lying on the top stands higher by its thickness."""
+    if params.strip_spread_m <= 0:
+        return mapping
+    low, high = _object_extremes(ground.distance(grid.points), groups, mapping)
+    strips = np.flatnonzero((high - low <= params.strip_spread_m) & (low > params.post_foot_m))
+    if not strips.size:
+        return mapping
+    mapped = np.take(mapping, labels)
+    neighbours: dict[int, set[int]] = {}
+    for a, b in _neighbour_pairs(mapped, 2):
+        neighbours.setdefault(a, set()).add(b)
+        neighbours.setdefault(b, set()).add(a)
+    size = np.bincount(mapped.ravel(), minlength=len(mapping))
+    for k in strips[np.argsort(size[strips], kind="stable")]:
+        level = 0.5 * (low[k] + high[k])
+        near = neighbours.get(int(k), ())
+        hosts = [j for j in near if abs(high[j] - level) <= params.strip_spread_m and size[j] > size[k]]
+        if hosts:
+            host = int(mapping[max(hosts, key=lambda j: size[j])])
+            mapping[mapping == k] = host
+            size[host] += size[k]
+    return mapping
+
+
+def _object_extremes(
+    values: np.ndarray, groups: tuple[np.ndarray, np.ndarray], mapping: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per object id of ``mapping`` (count + 1,): the smallest and largest of the (R, C) ``values`` over its patches
+    (nan for ids that are no object)."""
+    order, starts = groups
+    flat = values.ravel()
+    low = np.full(len(mapping), np.inf, dtype=np.float32)
+    high = np.full(len(mapping), -np.inf, dtype=np.float32)
+    np.minimum.at(low, mapping, np.nan_to_num(_region_extreme(flat, order, starts, np.minimum), nan=np.inf))
+    np.maximum.at(high, mapping, np.nan_to_num(_region_extreme(flat, order, starts, np.maximum), nan=-np.inf))
+    none = ~np.isfinite(low) | ~np.isfinite(high)
+    none[0] = True
+    low[none], high[none] = np.nan, np.nan
+    return low, high
 
 
 def _join_cut_legs(

@@ -45,6 +45,11 @@ class SegmenterParams:
     #: a connected piece that reaches the frame's outline.
     min_plane_fraction: float = 0.1
     min_extra_plane_fraction: float = 0.05
+    #: The ground (the first plane, what objects stand on and heights are measured from) is the first plane found
+    #: whose normal, towards the camera, points up in the image by at least this much (-n_y; camera y down): the
+    #: camera may be tilted and at any height but not rolled over, and a wall facing it points along the view,
+    #: not up. Without such a plane (or at 0) the ground is the largest plane.
+    ground_min_up: float = 0.3
     #: The frame's outline: patches within this many pixels of the image border (Kinect frames have a rim
     #: of up to about 30 pixels without readings).
     outline_band_px: int = 32
@@ -90,11 +95,23 @@ class SegmenterParams:
     #: (a table's legs under a top out of view; 0 = off).
     legs_join_m: float = 1.0
     legs_max_area_m2: float = 0.01
+    #: A post (footprint at most ``post_max_width_m`` wide, lowest patch within ``post_foot_m`` of the ground)
+    #: joins the object just above its top in the image (within ``post_look_patches`` rows) when that object is
+    #: no farther than the post's top and lies from the post's height up to ``post_gap_m`` above it there, in at
+    #: least half the post's top columns: a table's far legs under a top seen edge-on, an animal's far legs under
+    #: its belly (0 = off).
+    post_gap_m: float = 0.1
+    post_foot_m: float = 0.1
+    post_max_width_m: float = 0.08
+    #: A flat strip (all patches within ``strip_spread_m`` of one height, above ``post_foot_m``) joins the larger
+    #: neighbouring object whose highest patch lies at that height: a table top seen at a grazing angle (0 = off).
+    strip_spread_m: float = 0.02
+    post_look_patches: int = 2
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02
     wall_behind_m: float = 0.1
-    #: Table tops: a support plane within ``table_angle_deg`` of parallel to the first (largest) plane and at
+    #: Table tops: a support plane within ``table_angle_deg`` of parallel to the ground (``ground_min_up``) and at
     #: least ``table_min_height_m`` nearer the camera is a raised surface (found with ``table_min_plane_fraction`` of
     #: the valid patches, not ``min_extra_plane_fraction``, wherever it lies). Its connected pieces of at least
     #: ``table_min_area_m2`` (convex hull on the plane) still cut the objects standing on them off, but are

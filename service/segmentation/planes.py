@@ -56,7 +56,8 @@ def outline_mask(valid: np.ndarray, band: int) -> np.ndarray:
 
 
 def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], np.ndarray, np.ndarray]:
-    """Support planes, the (R, C) int8 plane index of each patch (-1 = none) and the outline mask."""
+    """Support planes (the ground first: ``ground_min_up``), the (R, C) int8 plane index of each patch (-1 = none)
+    and the outline mask."""
     rows, cols = grid.valid.shape
     label = np.full((rows, cols), -1, dtype=np.int8)
     outline = outline_mask(grid.valid, params.outline_band_px // params.patch_px)
@@ -105,7 +106,8 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         cells = np.concatenate([index[members], loose[on]])
         if len(cells) < needed and not planes:
             break  # the best plane is too small: no support surface in view
-        raised = bool(planes) and is_raised(normal, offset, planes[0], params)
+        ground = _ground(planes, params)
+        raised = ground is not None and is_raised(normal, offset, planes[ground], params)
         if raised:
             needed = params.table_min_plane_fraction * n_valid
         if (
@@ -124,7 +126,25 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         loose_free &= ~on
         pixels = int(counts[cells].sum())
         planes.append(Plane(tuple(float(c) for c in normal), float(offset), pixels))
+    ground = _ground(planes, params)
+    if ground:  # the ground first, the others in the order found
+        order = [ground] + [k for k in range(len(planes)) if k != ground]
+        planes = [planes[k] for k in order]
+        new_index = np.full(len(planes) + 1, -1, dtype=np.int8)  # [-1] stays -1
+        new_index[order] = np.arange(len(planes), dtype=np.int8)
+        label = new_index[label]
     return planes, label, outline
+
+
+def _ground(planes: list[Plane], params: SegmenterParams) -> int | None:
+    """Index of the ground among ``planes`` (found so far): the first facing up by ``ground_min_up``, else 0."""
+    if not planes:
+        return None
+    if params.ground_min_up > 0:
+        for k, plane in enumerate(planes):
+            if -plane.normal[1] >= params.ground_min_up:
+                return k
+    return 0
 
 
 def is_raised(normal, offset: float, ground: Plane, params: SegmenterParams) -> bool:
