@@ -144,6 +144,20 @@ def test_the_ground_is_the_floor_when_a_wall_is_the_largest_plane_and_a_table_se
         assert scores.predicted > 1, scores.summary()
 
 
+def test_a_table_top_that_shows_more_than_the_floor_is_a_top_and_what_stands_on_it_another_object():
+    wall = ((-4.0, 2.2, 0.0), (4.0, 2.3, 4.0))
+    top = ((-0.9, 0.7, 0.68), (0.9, 1.9, 0.72))  # a 1.8 x 1.2 m top right in front of the camera
+    legs = [((x, y, 0.0), (x + 0.05, y + 0.05, 0.68)) for x in (-0.85, 0.8) for y in (0.75, 1.8)]
+    box = ((-0.1, 1.2, 0.72), (0.1, 1.4, 0.92))
+    depth, which = render([wall, top, *legs, box], cam=camera(height=1.3, tilt_deg=30.0))
+    assert (which == 2).sum() > ((which == 0) & (depth > 0)).sum()  # more top than floor in view
+    seg = segment_frame(noisy(depth), INTR)
+    assert seg.planes[0].offset == max(p.offset for p in seg.planes if p.normal[1] < -0.3)  # the floor, lowest
+    truth = np.isin(which, range(2, 7)).astype(np.int32) + 2 * (which == 7)
+    scores = score_objects(object_ids(seg.segments, seg.objects), truth)
+    assert scores.found == 2, scores.summary()  # the table and the box on it, apart
+
+
 #: A round-ish table (a 0.8 x 0.6 m top 0.05 m thick) on four thin legs.
 THIN_TOP_TABLE = [((-0.4, 2.4, 0.65), (0.4, 3.0, 0.7))] + [
     ((x, y, 0.0), (x + 0.03, y + 0.03, 0.65)) for x in (-0.35, 0.32) for y in (2.45, 2.92)

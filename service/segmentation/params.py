@@ -45,9 +45,9 @@ class SegmenterParams:
     #: a connected piece that reaches the frame's outline.
     min_plane_fraction: float = 0.1
     min_extra_plane_fraction: float = 0.05
-    #: The ground (the first plane, what objects stand on and heights are measured from) is the first plane found
-    #: whose normal, towards the camera, points up in the image by at least this much (-n_y; camera y down): the
-    #: camera may be tilted and at any height but not rolled over, and a wall facing it points along the view,
+    #: The ground (the first plane, what objects stand on and heights are measured from) is the lowest of the
+    #: planes whose normal, towards the camera, points up in the image by at least this much (-n_y; camera y down):
+    #: the camera may be tilted and at any height but not rolled over, and a wall facing it points along the view,
     #: not up. Without such a plane (or at 0) the ground is the largest plane.
     ground_min_up: float = 0.3
     #: The frame's outline: patches within this many pixels of the image border (Kinect frames have a rim

@@ -108,16 +108,16 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
             break  # the best plane is too small: no support surface in view
         ground = _ground(planes, params)
         raised = ground is not None and is_raised(normal, offset, planes[ground], params)
+        # The first plane facing up is the ground (until a lower one shows: then it is a table top), whatever
+        # lies below it; the wall tests are for the others.
+        first_up = _faces_up(normal, params) and not (ground is not None and _faces_up(planes[ground].normal, params))
         if raised:
             needed = params.table_min_plane_fraction * n_valid
+        wall_like = bool(planes) and not raised and not first_up
         if (
             len(cells) < needed
-            or (planes and not raised and not _reaches_outline(cells, outline))
-            or (
-                planes
-                and not raised
-                and _share_behind(all_points, normal, offset, params) > params.wall_max_behind_fraction
-            )
+            or (wall_like and not _reaches_outline(cells, outline))
+            or (wall_like and _share_behind(all_points, normal, offset, params) > params.wall_max_behind_fraction)
         ):
             free &= ~members  # not support: its patches stay for the objects, but seed no further plane
             continue
@@ -137,14 +137,17 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
 
 
 def _ground(planes: list[Plane], params: SegmenterParams) -> int | None:
-    """Index of the ground among ``planes`` (found so far): the first facing up by ``ground_min_up``, else 0."""
+    """Index of the ground among ``planes`` (found so far): the lowest (farthest from the camera) of those facing up
+    by ``ground_min_up``, else 0."""
     if not planes:
         return None
-    if params.ground_min_up > 0:
-        for k, plane in enumerate(planes):
-            if -plane.normal[1] >= params.ground_min_up:
-                return k
-    return 0
+    up = [k for k, plane in enumerate(planes) if _faces_up(plane.normal, params)]
+    return max(up, key=lambda k: planes[k].offset) if up else 0
+
+
+def _faces_up(normal, params: SegmenterParams) -> bool:
+    """Whether a plane's normal (towards the camera) points up in the image by ``ground_min_up`` (0 = never)."""
+    return params.ground_min_up > 0 and -float(normal[1]) >= params.ground_min_up
 
 
 def is_raised(normal, offset: float, ground: Plane, params: SegmenterParams) -> bool:
