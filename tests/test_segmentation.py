@@ -158,6 +158,19 @@ def test_a_table_top_that_shows_more_than_the_floor_is_a_top_and_what_stands_on_
     assert scores.found == 2, scores.summary()  # the table and the box on it, apart
 
 
+@pytest.mark.parametrize("rise_m", [0.1, 0.0])
+def test_a_flat_base_cut_by_the_border_is_an_object_when_a_post_rises_from_it(rise_m):
+    base = ((-0.3, 0.5, 0.0), (0.3, 1.0, 0.025))  # 2.5 cm high, cut by the image's bottom edge
+    post = ((-0.03, 0.8, 0.025), (0.03, 0.86, 0.3))
+    depth, which = render([base, post])
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(sliver_max_rise_m=rise_m))
+    scores = score_objects(object_ids(seg.segments, seg.objects), (which > 0).astype(np.int32))
+    if rise_m:
+        assert scores.found == 1 and scores.predicted == 1, scores.summary()
+    else:  # without the exception it is a rim of floor the plane fit missed
+        assert scores.predicted == 0, scores.summary()
+
+
 #: A round-ish table (a 0.8 x 0.6 m top 0.05 m thick) on four thin legs.
 THIN_TOP_TABLE = [((-0.4, 2.4, 0.65), (0.4, 3.0, 0.7))] + [
     ((x, y, 0.0), (x + 0.03, y + 0.03, 0.65)) for x in (-0.35, 0.32) for y in (2.45, 2.92)

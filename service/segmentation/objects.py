@@ -2,8 +2,8 @@
 
 Rules for what is not an object (sizes in full-resolution pixels):
 - fewer than ``min_object_px`` pixels (after the joins below, which smaller fragments may take part in);
-- touching the frame's outline while most of its patches lie near a support plane (a rim of floor or
-  table the plane fit missed), or touching it while thinner than ``sliver_width_px`` (a sliver of wall).
+- touching the frame's outline while most of its patches lie near a support plane and none rises far off it (a rim
+  of floor or table the plane fit missed), or touching it while thinner than ``sliver_width_px`` (a sliver of wall).
 
 Fragments split off an object by occlusion (back legs behind a seat, a stem under an overhang) join the
 object in front of them when they are near it in the image, behind it, not much larger, and their footprint
@@ -67,7 +67,12 @@ def find_objects(
         near_share = np.bincount(ids, weights=near.ravel(), minlength=count + 1) / np.maximum(
             np.bincount(ids, minlength=count + 1), 1
         )
-        keep &= ~(touches & (near_share > params.sliver_plane_fraction))
+        sliver = touches & (near_share > params.sliver_plane_fraction)
+        if params.sliver_max_rise_m > 0 and sliver.any():
+            off = np.min([np.abs(plane.distance(grid.points)) for plane in support_planes], axis=0)
+            rise = _region_extreme(np.nan_to_num(off).ravel(), *groups, np.maximum)
+            sliver &= ~(rise > params.sliver_max_rise_m)
+        keep &= ~sliver
     if touches[keep].any() and params.sliver_width_px > 0:
         keep &= ~(touches & (_thickness_px(labels, groups, params.patch_px) < params.sliver_width_px))
     mapping = np.where(keep, np.arange(count + 1), 0)

@@ -57,9 +57,12 @@ class SegmenterParams:
     #: Objects smaller than this (pixels) are dropped.
     min_object_px: int = 300
     #: An object touching the outline with more than this share of its patches near a support plane
-    #: (within ``sliver_distance_m``) is a sliver of a support surface, not an object.
+    #: (within ``sliver_distance_m``) is a sliver of a support surface, not an object, unless a patch of it
+    #: rises more than ``sliver_max_rise_m`` off the support planes (a candelabra lying on the floor, its
+    #: candle up; 0 = no exception).
     sliver_plane_fraction: float = 0.5
     sliver_distance_m: float = 0.03
+    sliver_max_rise_m: float = 0.1
     #: An object is dropped as a wall sliver when it touches the outline and is thinner than this, pixels.
     sliver_width_px: int = 12
     #: Join a fragment split off by occlusion into the object in front of it when its footprint on the
