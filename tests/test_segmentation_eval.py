@@ -32,5 +32,12 @@ def test_frames_without_masks_are_scored_against_their_truth(tmp_path, tiny_mode
     assert sum(c["objects"] for c in per_class.values()) == summary["objects"]
     assert sum(c["found"] for c in per_class.values()) == round(summary["recall"] * summary["objects"])
     assert all(sum(c["answers"].values()) == c["found"] >= c["right"] for c in per_class.values())
+    # every truth object not found has its reason, every unmatched prediction what it lies on
+    assert sum(summary["missed"].values()) == summary["objects"] - round(summary["recall"] * summary["objects"])
+    assert set(summary["missed"]) <= {"not covered", "merged", "split"}
+    assert set(summary["unmatched"]) <= {"fragment", "support or background", "across objects"}
+    assert summary["part_pixels"] <= summary["part_pixels_bound"] + 1e-9  # no labelling beats the majority one
+    assert summary["part_pixels_bound"] <= summary["part_pixels_covered"] <= 1.0
     assert "| truth class |" in format_summary("x", summary)
+    assert "where the misses are" in format_summary("x", summary)
     assert "objects found" in format_summary("x", summary)

@@ -16,7 +16,13 @@ Figures (objects match at IoU >= 0.5 over pixels, each truth object to at most o
 - class of found objects (``unknown`` included when the model knows it), and of the 8 classes alone;
 - per-pixel full part over the truth pixels of objects of the 8 classes (a pixel is right when the part
   label of the predicted segment covering it is its truth part; uncovered pixels are wrong);
-- rotation AUC (1 - mean error / 180) over found objects of the 8 classes.
+- rotation AUC (1 - mean error / 180) over found objects of the 8 classes;
+- where the misses are: a truth object not found is *not covered* when under half its pixels lie in predicted
+  objects, *merged* when the predicted object holding most of it has under half its own pixels on it (it took in
+  another object or support with it), *split* otherwise; a predicted object matching none is a *fragment* when
+  over half its pixels lie on one truth object, *support or background* when over half lie on none, else
+  *across objects*; and the bound on per-pixel part accuracy that the segments set: the share of the 8 classes'
+  truth pixels covered by a segment, and right when each segment takes its majority truth part.
 """
 
 from __future__ import annotations
@@ -36,7 +42,7 @@ from service.labels import FULL_PARTS, UNKNOWN
 from service.model import PartModel
 from service.options import parse_options
 from service.pipeline import EncodedFrame, Perceiver
-from service.segmentation.scoring import iou_by_id
+from service.segmentation.scoring import overlap_by_id
 
 #: IoU over pixels at which a predicted object is the truth object.
 MATCH_IOU = 0.5
@@ -70,6 +76,10 @@ class MaskFreeScores:
     part_pixels_right: int = 0
     rotation_errors: list[float] = field(default_factory=list)
     segment_ms: list[float] = field(default_factory=list)
+    part_pixels_covered: int = 0  # ... of those, covered by a segment
+    part_pixels_bound: int = 0  # ... and right if each segment took its majority truth part
+    missed: Counter = field(default_factory=Counter)  # "not covered" | "merged" | "split" -> truth objects
+    unmatched: Counter = field(default_factory=Counter)  # "fragment" | "support or background" | "across objects"
     truth_by_class: Counter = field(default_factory=Counter)  # truth class -> truth objects counted
     answers: Counter = field(default_factory=Counter)  # (truth class, answer or "none") -> found objects
 
@@ -98,6 +108,10 @@ class MaskFreeScores:
             "part_pixels": share(self.part_pixels_right, self.part_pixels),
             "rotation_auc": float(1 - errors.mean() / 180) if errors.size else float("nan"),
             "rotation_under_10": float((errors < 10).mean()) if errors.size else float("nan"),
+            "part_pixels_covered": share(self.part_pixels_covered, self.part_pixels),
+            "part_pixels_bound": share(self.part_pixels_bound, self.part_pixels),
+            "missed": dict(self.missed),
+            "unmatched": dict(self.unmatched),
             "objects": self.truth,
             "segment_ms_median": float(np.median(self.segment_ms)) if self.segment_ms else float("nan"),
             "per_class": self.per_class(),
@@ -151,8 +165,9 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
             if part.label is not None:
                 part_label[part.segment_id] = names.index(part.label) + 1  # the model's list extends FULL_PARTS
     predicted = region[segments]
-    iou = iou_by_id(predicted, truth.instances)
-    sizes = np.bincount(truth.instances.ravel(), minlength=iou.shape[1])
+    overlap = overlap_by_id(predicted, truth.instances)
+    area_p, sizes = overlap.sum(axis=1), overlap.sum(axis=0)
+    iou = overlap / np.maximum(area_p[:, None] + sizes[None, :] - overlap, 1)
     taken: set[int] = set()
     scores.predicted += len(answer.objects)
     for tid, info in truth.objects.items():
@@ -165,6 +180,7 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
         candidates = [(iou[k, tid], k) for k in range(1, iou.shape[0]) if k not in taken]
         best_iou, best = max(candidates, default=(0.0, 0))
         if best_iou < MATCH_IOU:
+            scores.missed[_why_missed(overlap, tid)] += 1
             continue
         taken.add(best)
         scores.found += 1
@@ -182,12 +198,36 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
             if obj.rotation is not None and info.get("rotation") is not None:
                 scores.rotation_errors.append(float(angular_error(obj.rotation.degrees, info["rotation"])))
     scores.matched += len(taken)
+    for k in set(range(1, len(answer.objects) + 1)) - taken:
+        scores.unmatched[_what_unmatched(overlap, k)] += 1
     named = {k for k, obj in enumerate(answer.objects, start=1) if _said(obj) not in (None, UNKNOWN)}
     scores.predicted_named += len(named)
     scores.matched_named += len(named & taken)
     known = (truth.parts > 0) & (truth.parts <= len(FULL_PARTS))
     scores.part_pixels += int(known.sum())
     scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
+    covered = known & (segments > 0)
+    scores.part_pixels_covered += int(covered.sum())
+    if covered.any():
+        by_segment = overlap_by_id(segments[covered], truth.parts[covered])
+        scores.part_pixels_bound += int(by_segment.max(axis=1).sum())
+
+
+def _why_missed(overlap: np.ndarray, tid: int) -> str:
+    """Why truth object ``tid`` was not found, from the (P + 1, T + 1) pixel overlaps (module docstring)."""
+    on_objects = overlap[1:, tid]
+    if on_objects.sum() < 0.5 * overlap[:, tid].sum():
+        return "not covered"
+    holder = 1 + int(np.argmax(on_objects))
+    return "merged" if overlap[holder, tid] < 0.5 * overlap[holder].sum() else "split"
+
+
+def _what_unmatched(overlap: np.ndarray, k: int) -> str:
+    """What predicted object ``k`` that matched no truth object lies on (module docstring)."""
+    row = overlap[k]
+    if row[0] > 0.5 * row.sum():
+        return "support or background"
+    return "fragment" if row[1:].max(initial=0) > 0.5 * row.sum() else "across objects"
 
 
 def evaluate_mask_free(model_path: str | Path, frames: str | Path, limit: int | None = None) -> dict[str, Any]:
@@ -215,6 +255,19 @@ def format_summary(name: str, summary: dict[str, Any]) -> str:
     lines = [f"### {name} ({summary['objects']} truth objects; segmentation {summary['segment_ms_median']:.1f} ms)"]
     lines += ["", "| measure | value |", "|---|---:|"]
     lines += [f"| {label} | {100 * value:.1f} % |" for label, value in rows]
+    missed, unmatched = summary.get("missed", {}), summary.get("unmatched", {})
+    lines += ["", "| where the misses are | objects |", "|---|---:|"]
+    lines += [
+        f"| truth objects not found: {why} | {missed.get(why, 0)} |" for why in ("not covered", "merged", "split")
+    ]
+    kinds = ("fragment", "support or background", "across objects")
+    lines += [f"| predicted objects matching none: {what} | {unmatched.get(what, 0)} |" for what in kinds]
+    bound = summary.get("part_pixels_bound", float("nan"))
+    covered = summary.get("part_pixels_covered", float("nan"))
+    lines += [
+        f"| per-pixel part if every segment took its majority truth part (bound) | {100 * bound:.1f} % |",
+        f"| ... pixels of the 8 classes covered by a segment | {100 * covered:.1f} % |",
+    ]
     lines += ["", "| truth class | objects | found | found, answered right | answers of the found (count) |"]
     lines += ["|---|---:|---:|---:|---|"]
     for cls, c in summary.get("per_class", {}).items():

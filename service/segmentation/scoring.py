@@ -80,11 +80,17 @@ class ObjectScores:
         )
 
 
-def iou_by_id(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
-    """(P + 1, T + 1) IoU over pixels of every predicted region id against every truth id, indexed by the ids
-    themselves (row / column 0 = none). For small non-negative ids, e.g. object indices (:func:`object_ids`)."""
+def overlap_by_id(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(P + 1, T + 1) pixel counts of every predicted region id on every truth id, indexed by the ids themselves
+    (row / column 0 = none). For small non-negative ids, e.g. object indices (:func:`object_ids`)."""
     p, t = int(predicted.max(initial=0)) + 1, int(truth.max(initial=0)) + 1
-    both = np.bincount(predicted.ravel() * t + truth.ravel(), minlength=p * t).reshape(p, t)
+    return np.bincount(predicted.ravel() * t + truth.ravel(), minlength=p * t).reshape(p, t)
+
+
+def iou_by_id(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """(P + 1, T + 1) IoU over pixels of every predicted region id against every truth id, indexed as
+    :func:`overlap_by_id`."""
+    both = overlap_by_id(predicted, truth)
     area_p, area_t = both.sum(1, keepdims=True), both.sum(0, keepdims=True)
     return both / np.maximum(area_p + area_t - both, 1)
 
