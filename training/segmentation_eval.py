@@ -42,7 +42,7 @@ from service.labels import FULL_PARTS, UNKNOWN
 from service.model import PartModel
 from service.options import parse_options
 from service.pipeline import EncodedFrame, Perceiver
-from service.segmentation.scoring import overlap_by_id
+from service.segmentation.scoring import iou_of_overlap, overlap_by_id, part_accuracy
 
 #: IoU over pixels at which a predicted object is the truth object.
 MATCH_IOU = 0.5
@@ -166,8 +166,7 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
                 part_label[part.segment_id] = names.index(part.label) + 1  # the model's list extends FULL_PARTS
     predicted = region[segments]
     overlap = overlap_by_id(predicted, truth.instances)
-    area_p, sizes = overlap.sum(axis=1), overlap.sum(axis=0)
-    iou = overlap / np.maximum(area_p[:, None] + sizes[None, :] - overlap, 1)
+    iou, sizes = iou_of_overlap(overlap), overlap.sum(axis=0)
     taken: set[int] = set()
     scores.predicted += len(answer.objects)
     for tid, info in truth.objects.items():
@@ -206,11 +205,8 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
     known = (truth.parts > 0) & (truth.parts <= len(FULL_PARTS))
     scores.part_pixels += int(known.sum())
     scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
-    covered = known & (segments > 0)
-    scores.part_pixels_covered += int(covered.sum())
-    if covered.any():
-        by_segment = overlap_by_id(segments[covered], truth.parts[covered])
-        scores.part_pixels_bound += int(by_segment.max(axis=1).sum())
+    scores.part_pixels_covered += int((known & (segments > 0)).sum())
+    scores.part_pixels_bound += part_accuracy(segments, np.where(known, truth.parts, 0))[0]
 
 
 def _why_missed(overlap: np.ndarray, tid: int) -> str:

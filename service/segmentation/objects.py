@@ -80,11 +80,13 @@ def find_objects(
         tops_of = [planes[k] for k in top_planes]
         mapping = _join_below_tops(grid, labels, groups, mapping, count - n_tops, tops_of, params)
     if planes:
-        mapping = _join_occluded(grid, labels, groups, mapping, pixels, planes[0], count - n_tops, outline, params)
-        mapping = _join_floating(grid, labels, groups, mapping, support, outline, planes[0], params)
-        mapping = _join_posts(grid, labels, groups, mapping, planes[0], params)
-        mapping = _join_top_strips(grid, labels, groups, mapping, planes[0], params)
-        mapping = _join_cut_legs(grid, groups, mapping, outline, planes[0], params)
+        ground = planes[0]
+        height = ground.distance(grid.points)  # (R, C) metres above the ground, for every join rule below
+        mapping = _join_occluded(grid, labels, groups, mapping, pixels, ground, height, count - n_tops, outline, params)
+        mapping = _join_floating(grid, labels, groups, mapping, support, outline, height, params)
+        mapping = _join_posts(grid, labels, groups, mapping, ground, height, params)
+        mapping = _join_top_strips(grid, labels, groups, mapping, height, params)
+        mapping = _join_cut_legs(grid, groups, mapping, outline, ground, height, params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
@@ -230,6 +232,7 @@ def _join_occluded(
     mapping: np.ndarray,
     pixels: np.ndarray,
     ground: Plane,
+    height: np.ndarray,
     first_top: int,
     outline: np.ndarray,
     params: SegmenterParams,
@@ -241,9 +244,8 @@ def _join_occluded(
     patches = np.bincount(ids, minlength=count + 1)
     depth = np.bincount(ids, weights=grid.points[..., 2].ravel(), minlength=count + 1) / np.maximum(patches, 1)
     order, starts = groups
-    height = ground.distance(grid.points.reshape(-1, 3))
-    top = _region_extreme(height, order, starts, np.maximum)  # how high each region reaches above the first plane
-    bottom = _region_extreme(height, order, starts, np.minimum)
+    top = _region_extreme(height.ravel(), order, starts, np.maximum)  # how high each region reaches above the ground
+    bottom = _region_extreme(height.ravel(), order, starts, np.minimum)
 
     def under(a: int, b: int) -> bool:
         """Whether region ``a`` reaches no higher than region ``b`` above the first plane (within ``join_below_m``):
@@ -329,7 +331,7 @@ def _join_floating(
     mapping: np.ndarray,
     support: np.ndarray,
     outline: np.ndarray,
-    ground: Plane,
+    height: np.ndarray,
     params: SegmenterParams,
 ) -> np.ndarray:
     """``mapping`` with floating regions joined to the nearest region in 3-D within ``float_join_m``.
@@ -347,7 +349,6 @@ def _join_floating(
     mapped = np.take(mapping, labels)
     count = len(mapping) - 1
     # Cheap tests first: off the outline and its lowest patch above the first plane.
-    height = ground.distance(grid.points)
     order, starts = groups
     lowest = np.full(count + 1, np.inf, dtype=np.float32)  # per object, from its regions' lowest patches
     np.minimum.at(
@@ -406,6 +407,7 @@ def _join_posts(
     groups: tuple[np.ndarray, np.ndarray],
     mapping: np.ndarray,
     ground: Plane,
+    height: np.ndarray,
     params: SegmenterParams,
 ) -> np.ndarray:
     """``mapping`` with posts joined to the object whose underside their top meets (see ``post_gap_m``).
@@ -422,7 +424,6 @@ def _join_posts(
     """
     if params.post_gap_m <= 0 or params.post_look_patches < 1:
         return mapping
-    height = ground.distance(grid.points)
     low, high = _object_extremes(height, groups, mapping)
     # A cheap bound before the rectangle test: the span across the view (camera x), at most 5 widths (a slanted or
     # obliquely seen leg spans more than its width; tighter bounds lost joins that count on room frames).
@@ -478,7 +479,7 @@ def _join_top_strips(
     labels: np.ndarray,
     groups: tuple[np.ndarray, np.ndarray],
     mapping: np.ndarray,
-    ground: Plane,
+    height: np.ndarray,
     params: SegmenterParams,
 ) -> np.ndarray:
     """``mapping`` with flat strips joined to the neighbouring object whose top they continue: objects whose patches
@@ -488,7 +489,7 @@ def _join_top_strips(
     strips behind its front edge; a book lying on the top stands higher by its thickness."""
     if params.strip_spread_m <= 0:
         return mapping
-    low, high = _object_extremes(ground.distance(grid.points), groups, mapping)
+    low, high = _object_extremes(height, groups, mapping)
     strips = np.flatnonzero((high - low <= params.strip_spread_m) & (low > params.post_foot_m))
     if not strips.size:
         return mapping
@@ -532,6 +533,7 @@ def _join_cut_legs(
     mapping: np.ndarray,
     outline: np.ndarray,
     ground: Plane,
+    height: np.ndarray,
     params: SegmenterParams,
 ) -> np.ndarray:
     """``mapping`` with legs whose top the image's upper edge cuts off joined into one object: objects touching the
@@ -541,7 +543,7 @@ def _join_cut_legs(
     if params.legs_join_m <= 0:
         return mapping
     top_band = (outline & ~_outline_sides(outline, params)).ravel()
-    height = ground.distance(grid.points).ravel()
+    height = height.ravel()
     uv = grid.points.reshape(-1, 3) @ _plane_axes(ground.normal)
     legs = []
     for k in np.unique(mapping):

@@ -90,7 +90,11 @@ def overlap_by_id(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
 def iou_by_id(predicted: np.ndarray, truth: np.ndarray) -> np.ndarray:
     """(P + 1, T + 1) IoU over pixels of every predicted region id against every truth id, indexed as
     :func:`overlap_by_id`."""
-    both = overlap_by_id(predicted, truth)
+    return iou_of_overlap(overlap_by_id(predicted, truth))
+
+
+def iou_of_overlap(both: np.ndarray) -> np.ndarray:
+    """The IoU of every pair from the pixel counts :func:`overlap_by_id` gives."""
     area_p, area_t = both.sum(1, keepdims=True), both.sum(0, keepdims=True)
     return both / np.maximum(area_p + area_t - both, 1)
 
