@@ -8,9 +8,10 @@ calls), :meth:`Perceiver.postprocess` (labels, vote, rotation).
 
 The stages are written once, in :meth:`Perceiver._stages`, as a sequence of steps; two drivers run
 them: :meth:`Perceiver.perceive` in the calling thread and :meth:`Perceiver.perceive_async`, which
-runs the CPU steps through an ``offload`` callable (a thread pool) and the model through an awaitable
-``predict`` (the HTTP layer's micro-batcher). Both give the same answer, the same checks and the same
-``timings_ms`` (milliseconds per stage).
+runs the CPU steps through an ``offload`` callable (a thread pool), all steps between two model calls in
+one offloaded call (one thread, the frame's arrays in that core's caches), and the model through an
+awaitable ``predict`` (the HTTP layer's micro-batcher). Both give the same answer, the same checks and the
+same ``timings_ms`` (milliseconds per stage).
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, depth_to_metres
 from service.crops import CROP_SIZE, crop_object, normalise, part_inputs, square_box
 from service.errors import FieldError
 from service.fusion import fuse_rotation, part_weights, vote_object_class
-from service.imaging import MAX_PIXELS, decode_depth, decode_intensity, decode_segments
+from service.imaging import MAX_PIXELS, NPY_SIGNATURE, decode_depth, decode_intensity, decode_segments
 from service.labels import UNKNOWN, part_classes
 from service.model import ModelError, PartModel
 from service.options import PerceiveOptions
@@ -194,6 +195,12 @@ class _Run:
 @dataclass(frozen=True)
 class _RunAll:
     runs: tuple[_Run, ...]
+    side_by_side: bool = False  # worth a thread each in perceive_async (PNG / JPEG decodes, not .npy loads)
+
+
+@dataclass(frozen=True)
+class _Done:
+    response: PerceptionResponse
 
 
 @dataclass(frozen=True)
@@ -202,6 +209,19 @@ class _Predict:
 
 
 _Stages = Generator[Any, Any, PerceptionResponse]
+
+
+def _advance(stages: _Stages, result: Any) -> _Predict | _RunAll | _Done:
+    """Send ``result`` into ``stages`` and run its CPU steps here until it asks for a model call or for decodes
+    side by side (returned to the driver), or answers (:class:`_Done`)."""
+    try:
+        while True:
+            step = stages.send(result)
+            if isinstance(step, _Predict) or (isinstance(step, _RunAll) and step.side_by_side):
+                return step
+            result = [run.fn(*run.args) for run in step.runs] if isinstance(step, _RunAll) else step.fn(*step.args)
+    except StopIteration as done:
+        return _Done(done.value)
 
 
 class Perceiver:
@@ -274,27 +294,29 @@ class Perceiver:
         top_k: int | None = None,
         return_segmentation: bool = False,
     ) -> PerceptionResponse:
-        """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs each CPU step (e.g. in a thread
-        pool; the three image decodes side by side), ``predict(inputs)`` each model call."""
+        """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs the CPU steps (e.g. in a thread pool),
+        those up to the next model call in one call; compressed image decodes side by side, one call each;
+        ``predict(inputs)`` each model call.
+
+        One offloaded call per stretch of steps, not one per step: with a pool of two threads, handing each step
+        to whichever thread is free moved the frame's arrays between the cores' caches and cost 2.3 ms of CPU a
+        frame (a 640x480 frame of 4 parts: 10.5 ms against 8.2 in the calling thread)."""
         import asyncio
 
         stages = self._stages(frame, objects, top_k, return_segmentation)
         result = None
-        try:
-            while True:
-                step = stages.send(result)
-                if isinstance(step, _Predict):
-                    result = await predict(step.inputs)
-                elif isinstance(step, _RunAll):
-                    done = await asyncio.gather(*(offload(r.fn, *r.args) for r in step.runs), return_exceptions=True)
-                    for outcome in done:  # the first bad field in request order wins
-                        if isinstance(outcome, BaseException):
-                            raise outcome
-                    result = done
-                else:
-                    result = await offload(step.fn, *step.args)
-        except StopIteration as finished:
-            return finished.value
+        while True:
+            step = await offload(_advance, stages, result)
+            if isinstance(step, _Done):
+                return step.response
+            if isinstance(step, _Predict):
+                result = await predict(step.inputs)
+            else:  # _RunAll side by side
+                done = await asyncio.gather(*(offload(r.fn, *r.args) for r in step.runs), return_exceptions=True)
+                for outcome in done:  # the first bad field in request order wins
+                    if isinstance(outcome, BaseException):
+                        raise outcome
+                result = done
 
     # -- the stages, written once -----------------------------------------------------------------
 
@@ -315,7 +337,8 @@ class Perceiver:
             decodes = [_Run(decode_intensity, (frame.rgb, limit)), _Run(decode_depth, (frame.depth, limit))]
             if frame.segments is not None:
                 decodes.append(_Run(decode_segments, (frame.segments, limit)))
-            intensity, depth, *segments = yield _RunAll(tuple(decodes))
+            compressed = any(not data.startswith(NPY_SIGNATURE) for data in (frame.rgb, frame.depth))
+            intensity, depth, *segments = yield _RunAll(tuple(decodes), side_by_side=compressed)
             timings["decode"] = (time.perf_counter() - t0) * 1000
             frame = Frame(
                 intensity, depth, segments[0] if segments else None, options.intrinsics(), options.depth_scale
@@ -568,11 +591,21 @@ class Perceiver:
         return RotationResult(degrees=degrees, bin=best, bin_width_degrees=width, probability=probability)
 
 
+#: Most points whose median is an object's centroid (of larger objects, that many evenly spaced in pixel order).
+CENTROID_POINTS = 8192
+
+
 def _centroid(z: np.ndarray, rows: np.ndarray, cols: np.ndarray, k: Intrinsics) -> list[float] | None:
-    """Median camera-frame point [x, y, z] (metres) of pixels (rows, cols) with depth ``z`` (NaN = none)."""
-    valid = np.isfinite(z)
-    if not valid.any():
+    """Median camera-frame point [x, y, z] (metres) of pixels (rows, cols) with depth ``z`` (NaN = none).
+
+    Of an object with more than :data:`CENTROID_POINTS` such pixels, that many are taken, evenly spaced in
+    row-major order: three medians of a 50,000-pixel object cost 1.5 ms, of the sample 0.35 ms, and the
+    sample's median lies within a millimetre of the full one (tests/test_pipeline.py)."""
+    valid = np.flatnonzero(np.isfinite(z))
+    if not valid.size:
         return None
+    if valid.size > CENTROID_POINTS:  # evenly spread, at a step that is no whole number (no aliasing with rows)
+        valid = valid[np.linspace(0, valid.size - 1, CENTROID_POINTS).astype(np.int64)]
     z, rows, cols = z[valid], rows[valid], cols[valid]
     x = (cols - k.cx) * z / k.fx
     y = (rows - k.cy) * z / k.fy

@@ -1,9 +1,15 @@
+import asyncio
+import io
+
+import cv2
 import numpy as np
 import pytest
 
+from service.camera import Intrinsics
 from service.errors import FieldError
 from service.model import PartModel
-from service.pipeline import MIN_PIXELS, Perceiver
+from service.options import PerceiveOptions
+from service.pipeline import MIN_PIXELS, EncodedFrame, Frame, Perceiver, Prediction
 from service.results import PerceptionResponse
 from tests.conftest import SAMPLE_NAMES, load_sample_frame
 from tests.fixture_model import build_tiny_model
@@ -29,6 +35,60 @@ def test_sample_frames_get_an_answer_for_every_segment(perceiver, name):
         assert [t.probability for t in part.top_k] == sorted((t.probability for t in part.top_k), reverse=True)
         assert part.pixels == int((frame.segments == part.segment_id).sum())
     assert {"preprocess", "model", "postprocess"} <= set(result.timings_ms)
+
+
+def _npy(image: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, image, allow_pickle=False)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize("encoding", ["npy", "png"])
+def test_async_driver_offloads_each_stretch_once(perceiver, encoding):
+    """perceive_async hands the CPU steps up to each model call to one offloaded call (not one per step), and
+    decodes compressed images side by side (a call each); its answer is perceive's."""
+    frame, _ = load_sample_frame(SAMPLE_NAMES[0])
+    images = (frame.intensity, frame.depth, frame.segments.astype(np.uint16))
+    encode = _npy if encoding == "npy" else (lambda image: cv2.imencode(".png", image)[1].tobytes())
+    intrinsics = {k: getattr(frame.intrinsics, k) for k in ("fx", "fy", "cx", "cy")}
+    options = PerceiveOptions(**intrinsics, depth_scale=frame.depth_scale)
+    encoded = EncodedFrame(*(encode(image) for image in images), options=options)
+    offloaded: list[str] = []
+
+    async def offload(fn, *args):
+        offloaded.append(fn.__name__)
+        return fn(*args)
+
+    async def predict(inputs):
+        return Prediction(perceiver.model.predict(inputs), model_ms=0.0)
+
+    answer = asyncio.run(perceiver.perceive_async(encoded, predict, offload))
+    expected_calls = {
+        "npy": ["_advance", "_advance"],  # the loads, preprocessing and crops; after the model call, the rest
+        "png": ["_advance", "decode_intensity", "decode_depth", "decode_segments", "_advance", "_advance"],
+    }
+    assert offloaded == expected_calls[encoding]
+    expected = perceiver.perceive(encoded)
+    assert [o.model_dump() for o in answer.objects] == [o.model_dump() for o in expected.objects]
+
+
+def test_centroid_of_a_large_object_is_the_median_of_its_points(perceiver):
+    """A 64,000-pixel object's centroid (the median of a strided sample of its points) lies within a millimetre of
+    the median of all its points; readings on a few of its pixels only still give one."""
+    h, w = 400, 400
+    rows, cols = np.mgrid[0:h, 0:w]
+    depth = (1500 + rows + 2 * cols % 97).astype(np.uint16)  # millimetres
+    segments = np.zeros((h, w), np.int32)
+    segments[40:360, 100:300] = 1
+    frame = Frame(np.full((h, w), 128, np.uint8), depth, segments, Intrinsics(cx=199.5, cy=199.5), 1000.0)
+    (obj,) = perceiver.preprocess(frame).objects
+    v, u = np.nonzero(segments)
+    z = depth[v, u] / 1000.0
+    exact = [np.median((u - 199.5) * z / 525.0), np.median((v - 199.5) * z / 525.0), np.median(z)]
+    assert np.allclose(obj.centroid_m, exact, atol=1e-3)
+    sparse = np.where((rows % 7 == 3) & (cols % 5 == 1), depth, 0).astype(np.uint16)
+    (obj,) = perceiver.preprocess(Frame(frame.intensity, sparse, segments, frame.intrinsics, 1000.0)).objects
+    assert obj.centroid_m is not None and abs(obj.centroid_m[2] - exact[2]) < 0.01
 
 
 def test_one_batched_call_gives_same_answers_as_single_parts(perceiver):
