@@ -442,10 +442,13 @@ class Perceiver:
             z = depth_to_metres(frame.depth, frame.depth_scale)
         planned, row = [], 0
         for group in groups:
-            member = np.zeros(len(counts), dtype=bool)
-            member[group] = True
-            at = where[member[ids_at]]
-            rows, cols = at // w, at % w
+            if len(groups) == 1 and not unassigned:  # the one object is every object pixel
+                at = where
+            else:
+                member = np.zeros(len(counts), dtype=bool)
+                member[group] = True
+                at = where[member[ids_at]]
+            rows, cols = np.divmod(at, w)
             v0, v1, u0, u1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
             box = square_box(v0, v1, u0, u1)
             parts = []
