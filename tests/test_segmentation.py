@@ -189,6 +189,28 @@ def test_a_tables_far_legs_under_its_top_seen_edge_on_join_it(gap_m):
         assert scores.predicted > 1, scores.summary()
 
 
+@pytest.mark.parametrize("gap_m", [0.6, 0.0])
+def test_a_table_a_pole_in_front_cuts_in_two_is_one_object(gap_m):
+    pole = ((-0.06, 1.5, 0.0), (0.06, 1.62, 1.6))  # in front of the table and taller than the view
+    depth, which = render([*TABLE, pole])
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(hidden_gap_m=gap_m))
+    truth = np.isin(which, range(1, len(TABLE) + 1)).astype(np.int32) + 2 * (which == len(TABLE) + 1)
+    scores = score_objects(object_ids(seg.segments, seg.objects), truth)
+    if gap_m:
+        assert scores.found == 2 and scores.predicted == 2, scores.summary()  # the table and the pole
+    else:  # without the rule the table's halves either side of the pole are objects of their own
+        assert scores.found == 1 and scores.predicted == 3, scores.summary()
+
+
+def test_two_boxes_with_floor_between_them_behind_a_low_box_stay_two_objects():
+    boxes = [((-0.45, 2.2, 0.0), (-0.15, 2.5, 0.4)), ((0.15, 2.2, 0.0), (0.45, 2.5, 0.4))]
+    low = ((-0.25, 1.9, 0.0), (0.25, 2.0, 0.3))  # hides the gap's lower rows; the floor shows above it
+    depth, which = render([*boxes, low])
+    seg = segment_frame(noisy(depth), INTR)
+    scores = score_objects(object_ids(seg.segments, seg.objects), which)
+    assert scores.found == 3 and scores.predicted == 3, scores.summary()
+
+
 def test_a_wall_is_support_but_a_cupboard_front_with_floor_behind_it_is_an_object():
     wall = ((-3.0, 3.5, 0.0), (3.0, 3.6, 3.0))
     cupboard = ((-0.6, 2.0, 0.0), (0.6, 2.4, 1.6))  # its front fills much of the view, the floor shows beyond

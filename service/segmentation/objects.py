@@ -14,8 +14,10 @@ their neighbour join it, whatever their size, when their footprint lies within i
 standing on the first plane joins the region next to it that hangs over it with their connection out of view (more
 than ``overhang_gap_m`` between its top and the upper one's lowest patch; an office chair's base under its seat).
 A post (a slim region standing on the first plane) joins the object just above its top in the image that meets its
-upper end (``post_gap_m``: a table's far legs under the front rim of a top seen edge-on), and a flat strip joins
-the neighbour whose top it continues (``strip_spread_m``: the top's upper face at a grazing angle).
+upper end (``post_gap_m``: a table's far legs under the front rim of a top seen edge-on), a flat strip joins
+the neighbour whose top it continues (``strip_spread_m``: the top's upper face at a grazing angle), and two
+objects that something nearer cuts apart along the image rows, their facing ends close and level, are one
+(``hidden_gap_m``: a table top behind a guitar leaning on it).
 
 Table tops (raised planes, ``planes.is_raised``) are support for what stands on them, and objects themselves
 (tables are objects): each connected piece of at least ``table_min_area_m2`` becomes a region, and the regions
@@ -87,6 +89,7 @@ def find_objects(
         mapping = _join_posts(grid, labels, groups, mapping, ground, height, params)
         mapping = _join_top_strips(grid, labels, groups, mapping, height, params)
         mapping = _join_cut_legs(grid, groups, mapping, outline, ground, height, params)
+        mapping = _join_hidden_halves(grid, labels, groups, mapping, height, params)
     joined = np.bincount(mapping, weights=pixels, minlength=count + 1)
     mapping[joined[mapping] < params.min_object_px] = 0
     return relabel(labels, mapping)
@@ -525,6 +528,97 @@ def _object_extremes(
     none[0] = True
     low[none], high[none] = np.nan, np.nan
     return low, high
+
+
+def _join_hidden_halves(
+    grid: PatchGrid,
+    labels: np.ndarray,
+    groups: tuple[np.ndarray, np.ndarray],
+    mapping: np.ndarray,
+    height: np.ndarray,
+    params: SegmenterParams,
+) -> np.ndarray:
+    """``mapping`` with two objects joined that something nearer cuts apart along the patch rows (see
+    ``SegmenterParams.hidden_gap_m``; 0 = off): each run of an object's patches along a row is paired with the next
+    runs of the row across at most ``_HIDDEN_RUNS - 1`` nearer objects between them."""
+    if params.hidden_gap_m <= 0:
+        return mapping
+    objects = mapping[labels]
+    on = objects > 0
+    begins, ends = on.copy(), on.copy()  # a run begins where the patch to its left differs, ends likewise
+    begins[:, 1:] &= objects[:, 1:] != objects[:, :-1]
+    ends[:, :-1] &= objects[:, :-1] != objects[:, 1:]
+    row, first = np.nonzero(begins)
+    last = np.nonzero(ends)[1]
+    ids = objects[row, first]
+    z = np.where(grid.valid, grid.points[..., 2], -np.inf)  # no reading: never behind anything
+    farthest = _range_max(z)
+    end_z, jump, end_xyz, end_up = z[row, last], grid.jump[row, last], grid.points[row, last], height[row, last]
+    pairs, hidden_rows = [], []
+    going = np.ones(len(row), dtype=bool)  # the scan from run i still goes on
+    for k in range(1, _HIDDEN_RUNS + 1):
+        i = np.flatnonzero(going[: len(row) - k])
+        j = i + k
+        i, j = i[row[j] == row[i]], j[row[j] == row[i]]
+        i, j = i[ids[j] != ids[i]], j[ids[j] != ids[i]]  # a's own run again: its facing end lies further on
+        r, start = row[i], first[j]
+        behind = farthest(r, last[i] + 1, start)  # the farthest reading between them
+        hidden = behind < np.minimum(end_z[i], z[r, start]) - jump[i]
+        # A stretch without readings (behind: -inf) hides something only between ends at one depth: beside a nearer
+        # object it is the projector's shadow on the surface behind.
+        seen = (behind > -np.inf) | (np.abs(end_z[i] - z[r, start]) <= jump[i])
+        gap = np.sum((grid.points[r, start] - end_xyz[i]) ** 2, axis=1)
+        close = (
+            (start > last[i] + 1)
+            & (gap <= params.hidden_gap_m**2)
+            & (np.abs(height[r, start] - end_up[i]) <= params.hidden_rise_m)
+        )
+        pairs.append(np.stack([ids[i][close], ids[j][close]], axis=1))
+        hidden_rows.append((hidden & seen)[close])
+        going[:] = False
+        going[i] = np.maximum(behind, z[r, start]) < end_z[i] - jump[i]  # what follows lies behind nearer things
+    pairs, hidden_rows = np.concatenate(pairs), np.concatenate(hidden_rows)
+    if not len(pairs):
+        return mapping
+    keys = np.sort(pairs, axis=1) @ np.array([len(mapping), 1])
+    unique, index = np.unique(keys, return_inverse=True)
+    hidden_count = np.bincount(index, weights=hidden_rows, minlength=len(unique))
+    open_count = np.bincount(index, weights=~hidden_rows, minlength=len(unique))
+    region_top = _region_extreme(height.ravel(), *groups, np.maximum)  # how high each region reaches
+    top = np.full(len(mapping), -np.inf)
+    np.maximum.at(top, mapping, np.nan_to_num(region_top, nan=-np.inf))  # ... and each object
+    for key, hidden_n, open_n in zip(unique.tolist(), hidden_count, open_count, strict=True):
+        a, b = divmod(key, len(mapping))
+        same_top = abs(top[a] - top[b]) <= params.hidden_rise_m  # halves of one thing, not a vase on a table
+        if hidden_n >= params.hidden_min_rows and open_n == 0 and same_top and mapping[a] and mapping[b]:
+            mapping[mapping == mapping[b]] = mapping[a]
+    return mapping
+
+
+#: Runs of object patches along a row that :func:`_join_hidden_halves` pairs a run with (the next one, and those
+#: behind up to two nearer objects between).
+_HIDDEN_RUNS = 3
+
+
+def _range_max(values: np.ndarray):
+    """``f(rows, lo, hi)``: the largest of ``values[row, lo:hi]`` for each row and column range (-inf when empty),
+    from a sparse table of the (R, C) ``values`` (powers of two wide)."""
+    table = [values]
+    while 2 ** len(table) <= values.shape[1]:
+        half = 2 ** (len(table) - 1)
+        previous = table[-1]
+        table.append(np.maximum(previous[:, :-half], previous[:, half:]))
+
+    def most(rows: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+        width = np.maximum(hi - lo, 1)
+        level = np.floor(np.log2(width)).astype(np.int64)
+        out = np.full(len(rows), -np.inf, dtype=values.dtype)
+        for p in np.unique(level[hi > lo]).tolist():
+            at = np.flatnonzero((level == p) & (hi > lo))
+            out[at] = np.maximum(table[p][rows[at], lo[at]], table[p][rows[at], hi[at] - 2**p])
+        return out
+
+    return most
 
 
 def _join_cut_legs(

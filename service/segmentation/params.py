@@ -110,6 +110,16 @@ class SegmenterParams:
     #: neighbouring object whose highest patch lies at that height: a table top seen at a grazing angle (0 = off).
     strip_spread_m: float = 0.02
     post_look_patches: int = 2
+    #: Two objects a nearer one (or a stretch without readings) cuts apart in the image are one: along at least
+    #: ``hidden_min_rows`` patch rows their facing ends lie within ``hidden_gap_m`` of each other in 3-D and within
+    #: ``hidden_rise_m`` of one height, with only patches nearer than both ends (by the depth-jump threshold) or
+    #: without a reading between them (no readings only, between ends at one depth: beside a nearer object that
+    #: is the projector's shadow), and along none of the rows where their ends are that close anything else
+    #: between them (the floor between two chairs), and both reach within ``hidden_rise_m`` of one height (not a
+    #: vase on a table): a table top cut in two by a guitar leaning on it (0 = off).
+    hidden_gap_m: float = 0.6
+    hidden_rise_m: float = 0.05
+    hidden_min_rows: int = 2
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02
