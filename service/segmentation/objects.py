@@ -34,7 +34,7 @@ import numpy as np
 from service.segmentation.graph import components, relabel
 from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid
-from service.segmentation.planes import Plane, fit_plane, is_raised, near_planes
+from service.segmentation.planes import Plane, fit_plane_at, is_raised, near_planes
 
 
 def find_objects(
@@ -174,7 +174,7 @@ def _join_below_tops(
         if fragment > first_top or top <= first_top or not mapping[fragment] or mapping[fragment] != fragment:
             continue
         cells, top_cells = order[starts[fragment] : starts[fragment + 1]], order[starts[top] : starts[top + 1]]
-        normal, offset = fit_plane(points[top_cells])  # the top's own plane (the support plane may span several)
+        normal, offset = fit_plane_at(points, top_cells)  # the top's own plane (the support plane may span several)
         if _stands_on(points[cells], (normal, offset), params):
             continue
         axes = _plane_axes(normal)
@@ -286,7 +286,7 @@ def _join_occluded(
         """Whether region ``fragment`` stands on one of the table-top regions ``tops``."""
         for top in tops:
             if top not in top_planes:
-                top_planes[top] = fit_plane(points[order[starts[top] : starts[top + 1]]])
+                top_planes[top] = fit_plane_at(points, order[starts[top] : starts[top + 1]])
             if _stands_on(points[order[starts[fragment] : starts[fragment + 1]]], top_planes[top], params):
                 return True
         return False
@@ -595,9 +595,9 @@ def _join_hidden_halves(
     return mapping
 
 
-#: Runs of object patches along a row that :func:`_join_hidden_halves` pairs a run with (the next one, and those
-#: behind up to two nearer objects between).
-_HIDDEN_RUNS = 3
+#: Runs of object patches along a row that :func:`_join_hidden_halves` pairs a run with (the next one, and the one
+#: behind a nearer object between).
+_HIDDEN_RUNS = 2
 
 
 def _range_max(values: np.ndarray):

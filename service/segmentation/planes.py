@@ -100,7 +100,7 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         normal, offset = hyp_n[best], np.float32(hyp_d[best])
         members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
         if members.sum() >= 3:
-            normal, offset = fit_plane(points[members])
+            normal, offset = fit_plane_at(points, np.flatnonzero(members))
             members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
         on = loose_free & (np.abs(loose_points @ normal + offset) < loose_tolerance)
         cells = np.concatenate([index[members], loose[on]])
@@ -177,6 +177,12 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
     if normal @ centre > 0:
         normal = -normal
     return normal.astype(np.float32), np.float32(-normal @ centre)
+
+
+def fit_plane_at(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.float32]:
+    """:func:`fit_plane` of ``points[cells]`` (``cells`` flat indices), its even subsample taken before the points
+    are gathered (the same plane, without copying every supporting patch)."""
+    return fit_plane(points[cells[:: max(len(cells) // _FIT_POINTS, 1)]])
 
 
 def near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:
