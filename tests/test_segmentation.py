@@ -12,6 +12,7 @@ import pytest
 from service.camera import Intrinsics
 from service.errors import FieldError as FrameError
 from service.segmentation import Segmentation, SegmenterParams, segment_frame
+from service.segmentation.planes import outline_mask, reaches_outline
 from service.segmentation.scoring import object_ids, part_accuracy, score_objects
 
 INTR = Intrinsics()
@@ -209,6 +210,33 @@ def test_two_boxes_with_floor_between_them_behind_a_low_box_stay_two_objects():
     seg = segment_frame(noisy(depth), INTR)
     scores = score_objects(object_ids(seg.segments, seg.objects), which)
     assert scores.found == 3 and scores.predicted == 3, scores.summary()
+
+
+@pytest.mark.parametrize("fraction", [0.01, 0.05])
+def test_a_floor_seen_as_a_thin_band_below_a_wall_is_the_ground(fraction):
+    wall = ((-4.0, 2.4, 0.0), (4.0, 2.5, 4.0))  # fills the view of a camera 1.5 m up looking almost level
+    box = ((-0.1, 2.15, 0.0), (0.1, 2.3, 0.25))
+    depth, which = render([wall, box], cam=camera(height=1.5, tilt_deg=9.0))
+    assert ((which == 0) & (depth > 0)).sum() < 0.05 * (depth > 0).sum()  # the floor: under 5% of the readings
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(ground_min_plane_fraction=fraction))
+    scores = score_objects(object_ids(seg.segments, seg.objects), (which == 2).astype(np.int32))
+    if fraction < 0.05:
+        assert len(seg.planes) == 2 and scores.found == 1 and scores.predicted == 1, scores.summary()
+    else:  # held to the share of any further plane, the band is no support: its pieces become objects
+        assert len(seg.planes) == 1 and scores.predicted > 1, scores.summary()
+
+
+def test_a_plane_reaches_the_outline_by_the_share_of_its_pieces_that_touch_it():
+    valid = np.ones((30, 40), dtype=bool)
+    outline = outline_mask(valid, 2)
+    wall = np.zeros_like(valid)
+    wall[8:22, 10:30] = True  # 280 patches in mid-frame (a wall seen under a table, between its legs)
+    wall[5:15, 0:6] = wall[5:15, 34:40] = True  # 120 patches of it beside the furniture, at the frame's sides
+    cells = np.flatnonzero(wall)
+    assert reaches_outline(cells, outline, 0.3) and not reaches_outline(cells, outline, 0.5)
+    top = np.zeros_like(valid)
+    top[10:20, 12:28] = True  # a box top in mid-frame
+    assert not reaches_outline(np.flatnonzero(top), outline, 0.3)
 
 
 def test_a_wall_is_support_but_a_cupboard_front_with_floor_behind_it_is_an_object():

@@ -42,14 +42,19 @@ class SegmenterParams:
     #: top) is support: the floor that a patch across an object's foot takes with it (0 = off).
     pixel_plane_distance_factor: float = 0.2
     #: The largest plane needs this share of the valid patches; each further plane the second share and
-    #: a connected piece that reaches the frame's outline.
+    #: ``outline_piece_fraction`` of its patches in connected pieces that reach the frame's outline (a wall that
+    #: furniture in front breaks into pieces, not a box top in mid-frame).
     min_plane_fraction: float = 0.1
     min_extra_plane_fraction: float = 0.05
+    outline_piece_fraction: float = 0.3
     #: The ground (the first plane, what objects stand on and heights are measured from) is the lowest of the
     #: planes whose normal, towards the camera, points up in the image by at least this much (-n_y; camera y down):
     #: the camera may be tilted and at any height but not rolled over, and a wall facing it points along the view,
     #: not up. Without such a plane (or at 0) the ground is the largest plane.
     ground_min_up: float = 0.3
+    #: The first plane found facing up (after a wall, the largest) needs only this share of the valid patches: a
+    #: floor seen as a band below a wall that fills the view.
+    ground_min_plane_fraction: float = 0.01
     #: The frame's outline: patches within this many pixels of the image border (Kinect frames have a rim
     #: of up to about 30 pixels without readings).
     outline_band_px: int = 32

@@ -5,8 +5,9 @@ patch's centroid and normal; a patch supports a plane when it lies within ``a + 
 normal is within ``plane_angle_deg``. The best hypothesis (most supporting patches among those not yet
 taken by an earlier plane, each patch counted once) is refitted by least squares to its supporters.
 The largest plane must hold ``min_plane_fraction`` of the valid patches; each further plane
-``min_extra_plane_fraction`` and a connected piece that reaches the frame's outline (within ``outline_band_px``
-of the image border), so that a table-like seat or box top in mid-frame is not taken for support, and
+``min_extra_plane_fraction`` and ``outline_piece_fraction`` of its patches in connected pieces that reach the
+frame's outline (within ``outline_band_px`` of the image border), so that a table-like seat or box top in
+mid-frame is not taken for support (a wall broken into pieces by the furniture in front is), and
 one that is not parallel to the first must have almost nothing behind it (a wall; a cupboard's front or an
 animal's flank has the floor beyond it). A plane parallel to the first and well above it is a raised
 surface (``is_raised``: a table top), kept wherever it lies; ``objects`` makes the tops objects.
@@ -113,10 +114,12 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         first_up = _faces_up(normal, params) and not (ground is not None and _faces_up(planes[ground].normal, params))
         if raised:
             needed = params.table_min_plane_fraction * n_valid
+        elif first_up:  # a floor showing below a wall that fills the view
+            needed = params.ground_min_plane_fraction * n_valid
         wall_like = bool(planes) and not raised and not first_up
         if (
             len(cells) < needed
-            or (wall_like and not _reaches_outline(cells, outline))
+            or (wall_like and not reaches_outline(cells, outline, params.outline_piece_fraction))
             or (wall_like and _share_behind(all_points, normal, offset, params) > params.wall_max_behind_fraction)
         ):
             free &= ~members  # not support: its patches stay for the objects, but seed no further plane
@@ -193,12 +196,15 @@ def near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.n
     return near & grid.valid
 
 
-def _reaches_outline(cells: np.ndarray, outline: np.ndarray) -> bool:
-    """Whether the largest connected piece of the patches ``cells`` (flat indices) touches the frame's outline."""
+def reaches_outline(cells: np.ndarray, outline: np.ndarray, share: float) -> bool:
+    """Whether the connected pieces of the patches ``cells`` (flat indices) that touch the frame's outline hold at
+    least ``share`` of them."""
     members = np.zeros(outline.size, dtype=np.uint8)
     members[cells] = 1
     n, labels, stats, _ = cv2.connectedComponentsWithStats(members.reshape(outline.shape), connectivity=8)
     if n <= 1:
         return False
-    largest = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
-    return bool(outline[labels == largest].any())
+    touching = np.zeros(n, dtype=bool)
+    touching[labels[outline]] = True
+    touching[0] = False
+    return bool(stats[touching, cv2.CC_STAT_AREA].sum() >= share * len(cells))
