@@ -195,7 +195,7 @@ class _Run:
 @dataclass(frozen=True)
 class _RunAll:
     runs: tuple[_Run, ...]
-    side_by_side: bool = False  # worth a thread each in perceive_async (PNG / JPEG decodes, not .npy loads)
+    side_by_side: bool = False  # worth a thread each in perceive_async (PNG work: decodes, the segmentation's encode)
 
 
 @dataclass(frozen=True)
@@ -212,8 +212,8 @@ _Stages = Generator[Any, Any, PerceptionResponse]
 
 
 def _advance(stages: _Stages, result: Any) -> _Predict | _RunAll | _Done:
-    """Send ``result`` into ``stages`` and run its CPU steps here until it asks for a model call or for decodes
-    side by side (returned to the driver), or answers (:class:`_Done`)."""
+    """Send ``result`` into ``stages`` and run its CPU steps here until it asks for a model call or for steps side
+    by side (returned to the driver), or answers (:class:`_Done`)."""
     try:
         while True:
             step = stages.send(result)
@@ -295,8 +295,8 @@ class Perceiver:
         return_segmentation: bool = False,
     ) -> PerceptionResponse:
         """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs the CPU steps (e.g. in a thread pool),
-        those up to the next model call in one call; compressed image decodes side by side, one call each;
-        ``predict(inputs)`` each model call.
+        those up to the next model call in one call; PNG work side by side, one call each (the image decodes;
+        the segmentation's encode beside the first chunk's crops); ``predict(inputs)`` each model call.
 
         One offloaded call per stretch of steps, not one per step: with a pool of two threads, handing each step
         to whichever thread is free moved the frame's arrays between the cores' caches and cost 2.3 ms of CPU a
@@ -361,7 +361,7 @@ class Perceiver:
         segmentation = None
         for _ in range(-(-prepared.rows // self.limits.chunk_parts)):  # the chunks input_chunks makes
             t0 = time.perf_counter()
-            inputs, *encoded = yield _RunAll((_Run(next, (chunks, None)), *encode))
+            inputs, *encoded = yield _RunAll((_Run(next, (chunks, None)), *encode), side_by_side=bool(encode))
             if encoded:
                 segmentation, encode = encoded[0], []
             preprocess_ms += (time.perf_counter() - t0) * 1000
