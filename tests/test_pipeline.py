@@ -43,16 +43,18 @@ def _npy(image: np.ndarray) -> bytes:
     return buffer.getvalue()
 
 
-@pytest.mark.parametrize("encoding", ["npy", "png"])
+@pytest.mark.parametrize("encoding", ["npy", "png", "png-mask-free"])
 def test_async_driver_offloads_each_stretch_once(perceiver, encoding):
     """perceive_async hands the CPU steps up to each model call to one offloaded call (not one per step), and
-    decodes compressed images side by side (a call each); its answer is perceive's."""
+    the PNG work side by side (a call each: the decodes, the segmentation's encode beside the first crops); its
+    answer is perceive's."""
     frame, _ = load_sample_frame(SAMPLE_NAMES[0])
     images = (frame.intensity, frame.depth, frame.segments.astype(np.uint16))
     encode = _npy if encoding == "npy" else (lambda image: cv2.imencode(".png", image)[1].tobytes())
     intrinsics = {k: getattr(frame.intrinsics, k) for k in ("fx", "fy", "cx", "cy")}
     options = PerceiveOptions(**intrinsics, depth_scale=frame.depth_scale)
-    encoded = EncodedFrame(*(encode(image) for image in images), options=options)
+    rgb, depth, segments = (encode(image) for image in images)
+    encoded = EncodedFrame(rgb, depth, None if encoding == "png-mask-free" else segments, options=options)
     offloaded: list[str] = []
 
     async def offload(fn, *args):
@@ -66,6 +68,11 @@ def test_async_driver_offloads_each_stretch_once(perceiver, encoding):
     expected_calls = {
         "npy": ["_advance", "_advance"],  # the loads, preprocessing and crops; after the model call, the rest
         "png": ["_advance", "decode_intensity", "decode_depth", "decode_segments", "_advance", "_advance"],
+        "png-mask-free": [
+            *("_advance", "decode_intensity", "decode_depth"),
+            *("_advance", "next", "from_array"),  # segmentation and planning; the first crops beside the encode
+            *("_advance", "_advance"),
+        ],
     }
     assert offloaded == expected_calls[encoding]
     expected = perceiver.perceive(encoded)
