@@ -191,11 +191,18 @@ class _Run:
     fn: Callable[..., Any]
     args: tuple = ()
 
+    def run(self) -> Any:
+        return self.fn(*self.args)
+
 
 @dataclass(frozen=True)
 class _RunAll:
     runs: tuple[_Run, ...]
     side_by_side: bool = False  # worth a thread each in perceive_async (PNG work: decodes, the segmentation's encode)
+
+    def run(self) -> list:
+        """The runs one after the other, here."""
+        return [run.run() for run in self.runs]
 
 
 @dataclass(frozen=True)
@@ -219,7 +226,7 @@ def _advance(stages: _Stages, result: Any) -> _Predict | _RunAll | _Done:
             step = stages.send(result)
             if isinstance(step, _Predict) or (isinstance(step, _RunAll) and step.side_by_side):
                 return step
-            result = [run.fn(*run.args) for run in step.runs] if isinstance(step, _RunAll) else step.fn(*step.args)
+            result = step.run()
     except StopIteration as done:
         return _Done(done.value)
 
@@ -271,19 +278,16 @@ class Perceiver:
         frame without segments is segmented first (``timings_ms["segment"]``; the answer's ``segmentation``)."""
         stages = self._stages(frame, objects, top_k, return_segmentation)
         result = None
-        try:
-            while True:
-                step = stages.send(result)
-                if isinstance(step, _Predict):
-                    t0 = time.perf_counter()
-                    outputs = self.model.predict(step.inputs)
-                    result = Prediction(outputs, model_ms=(time.perf_counter() - t0) * 1000)
-                elif isinstance(step, _RunAll):
-                    result = [run.fn(*run.args) for run in step.runs]
-                else:
-                    result = step.fn(*step.args)
-        except StopIteration as done:
-            return done.value
+        while True:
+            step = _advance(stages, result)
+            if isinstance(step, _Done):
+                return step.response
+            if isinstance(step, _Predict):
+                t0 = time.perf_counter()
+                outputs = self.model.predict(step.inputs)
+                result = Prediction(outputs, model_ms=(time.perf_counter() - t0) * 1000)
+            else:  # steps side by side: here, one after the other
+                result = step.run()
 
     async def perceive_async(
         self,

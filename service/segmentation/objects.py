@@ -34,7 +34,7 @@ import numpy as np
 from service.segmentation.graph import components, relabel
 from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid
-from service.segmentation.planes import Plane, fit_plane_at, is_raised, near_planes
+from service.segmentation.planes import Plane, fit_plane, is_raised, near_planes
 
 
 def find_objects(
@@ -174,7 +174,7 @@ def _join_below_tops(
         if fragment > first_top or top <= first_top or not mapping[fragment] or mapping[fragment] != fragment:
             continue
         cells, top_cells = order[starts[fragment] : starts[fragment + 1]], order[starts[top] : starts[top + 1]]
-        normal, offset = fit_plane_at(points, top_cells)  # the top's own plane (the support plane may span several)
+        normal, offset = fit_plane(points, top_cells)  # the top's own plane (the support plane may span several)
         if _stands_on(points[cells], (normal, offset), params):
             continue
         axes = _plane_axes(normal)
@@ -286,7 +286,7 @@ def _join_occluded(
         """Whether region ``fragment`` stands on one of the table-top regions ``tops``."""
         for top in tops:
             if top not in top_planes:
-                top_planes[top] = fit_plane_at(points, order[starts[top] : starts[top + 1]])
+                top_planes[top] = fit_plane(points, order[starts[top] : starts[top + 1]])
             if _stands_on(points[order[starts[fragment] : starts[fragment + 1]]], top_planes[top], params):
                 return True
         return False
@@ -584,9 +584,7 @@ def _join_hidden_halves(
     unique, index = np.unique(keys, return_inverse=True)
     hidden_count = np.bincount(index, weights=hidden_rows, minlength=len(unique))
     open_count = np.bincount(index, weights=~hidden_rows, minlength=len(unique))
-    region_top = _region_extreme(height.ravel(), *groups, np.maximum)  # how high each region reaches
-    top = np.full(len(mapping), -np.inf)
-    np.maximum.at(top, mapping, np.nan_to_num(region_top, nan=-np.inf))  # ... and each object
+    top = _object_extremes(height, groups, mapping)[1]  # how high each object reaches
     for key, hidden_n, open_n in zip(unique.tolist(), hidden_count, open_count, strict=True):
         a, b = divmod(key, len(mapping))
         same_top = abs(top[a] - top[b]) <= params.hidden_rise_m  # halves of one thing, not a vase on a table

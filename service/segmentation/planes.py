@@ -101,7 +101,7 @@ def find_planes(grid: PatchGrid, params: SegmenterParams) -> tuple[list[Plane], 
         normal, offset = hyp_n[best], np.float32(hyp_d[best])
         members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
         if members.sum() >= 3:
-            normal, offset = fit_plane_at(points, np.flatnonzero(members))
+            normal, offset = fit_plane(points, np.flatnonzero(members))
             members = _supporters(points, normals, free, normal, offset, tolerance, cos_angle)
         on = loose_free & (np.abs(loose_points @ normal + offset) < loose_tolerance)
         cells = np.concatenate([index[members], loose[on]])
@@ -169,10 +169,11 @@ def _supporters(points, normals, free, normal, offset, tolerance, cos_angle) -> 
     return free & (np.abs(points @ normal + offset) < tolerance) & (normals @ normal > cos_angle)
 
 
-def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
-    """Least-squares plane through ``points`` (N, 3) (an even subsample of at most ``_FIT_POINTS`` of them):
-    unit normal (float32) towards the camera and offset."""
-    points = points[:: max(len(points) // _FIT_POINTS, 1)]
+def fit_plane(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.float32]:
+    """Least-squares plane through ``points[cells]`` (``cells`` flat indices into the (N, 3) ``points``; an even
+    subsample of about ``_FIT_POINTS`` of them, taken before the points are gathered): unit normal (float32)
+    towards the camera and offset."""
+    points = points[cells[:: max(len(cells) // _FIT_POINTS, 1)]]
     centre = points.mean(axis=0, dtype=np.float64)
     centred = points.astype(np.float64) - centre
     _, vectors = np.linalg.eigh(centred.T @ centred)
@@ -180,12 +181,6 @@ def fit_plane(points: np.ndarray) -> tuple[np.ndarray, np.float32]:
     if normal @ centre > 0:
         normal = -normal
     return normal.astype(np.float32), np.float32(-normal @ centre)
-
-
-def fit_plane_at(points: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.float32]:
-    """:func:`fit_plane` of ``points[cells]`` (``cells`` flat indices), its even subsample taken before the points
-    are gathered (the same plane, without copying every supporting patch)."""
-    return fit_plane(points[cells[:: max(len(cells) // _FIT_POINTS, 1)]])
 
 
 def near_planes(grid: PatchGrid, planes: list[Plane], distance_m: float) -> np.ndarray:
