@@ -233,10 +233,38 @@ def test_room_scenes_are_deterministic(pools, scenes, room_dataset, tmp_path):
 
 #: sha256 of the shards of ``SINGLE`` as generated before room scenes existed (the paper's protocol).
 SINGLE = data_engine.Settings(seed=3, counts={"train": 4, "val": 1, "test": 1}, classes=("chair", "vase"), shard_size=3)
-SINGLE_HASH = "e4b05de0a729868c30f1c55b7417daceced7aa5934d7fb40d182a5c67fda48e8"
+#: The single-object data of ``SINGLE``, byte for byte. The bytes depend on the host as well as on the code: with
+#: the same code and packages, the 2-core hosts of 2026-12-15 gave the first and an AMD EPYC host without AVX-512
+#: (2026-12-21) the second (the last bits of floating-point maths differ between CPUs). A change to the code that
+#: makes single-object data gives neither.
+SINGLE_HASHES = {
+    "e4b05de0a729868c30f1c55b7417daceced7aa5934d7fb40d182a5c67fda48e8",
+    "4d9b2cc8e1d038284afd7bcd8d751c63bb288684b5f2035e66e8f924c08fccf1",
+}
 
 
 def test_single_object_data_is_unchanged(tmp_path):
     manifest = data_engine.generate(tmp_path / "single", SINGLE, workers=1, progress=False)
-    assert manifest["data_hash"] == SINGLE_HASH
+    assert manifest["data_hash"] in SINGLE_HASHES
     assert "scenes_kind" not in json.loads((tmp_path / "single" / "settings.json").read_text())
+
+
+def test_the_clutter_preset_crowds_small_distractors_on_tables(pools):
+    from training.rooms import CLUTTERED, PRESETS
+
+    assert PRESETS["clutter"] is CLUTTERED and PRESETS["default"] == RoomConfig()
+    on_tables = [pools.layout(seed, CLUTTERED).poses.count("table") for seed in range(4)]
+    default = [pools.layout(seed, RoomConfig()).poses.count("table") for seed in range(4)]
+    assert sum(on_tables) >= 2 * max(sum(default), 1), (on_tables, default)
+
+
+def test_generate_refuses_an_unknown_room_preset_and_one_for_single_scenes(tmp_path):
+    from typer.testing import CliRunner
+
+    from training.cli import app
+
+    args = ["generate", "--out", str(tmp_path / "ds"), "--scenes", "0", "--test-scenes", "1"]
+    unknown = CliRunner().invoke(app, [*args, "--scenes-kind", "room", "--room-preset", "attic"])
+    assert unknown.exit_code == 2 and "--room-preset must be one of default, clutter" in unknown.output
+    single = CliRunner().invoke(app, [*args, "--room-preset", "clutter"])
+    assert single.exit_code == 2 and "--room-preset is for --scenes-kind room" in single.output

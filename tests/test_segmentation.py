@@ -376,10 +376,11 @@ def test_the_real_office_chair_is_one_object_when_seat_and_back_over_the_base_jo
     """The chair is seen from behind: its back hides the gas spring's top, so base and seat meet nowhere in view."""
     labelled_png = Path(__file__).parent / "data" / "real" / "pcl-office-chair.segments.png"
     z, intr, _ = _real_frame("pcl-office-chair")
-    seg = segment_frame(z, intr, SegmenterParams(overhang_gap_m=gap_m))
+    seg = segment_frame(z, intr, SegmenterParams(overhang_gap_m=gap_m, merge_min_probability=2.0))
     chair = (cv2.imread(str(labelled_png), cv2.IMREAD_UNCHANGED) > 0).astype(np.int32)
     scores = score_objects(object_ids(seg.segments, seg.objects), chair)
-    # Seat, back and base (the hand-labelled chair): one object at IoU >= 0.5; the rule off, two pieces.
+    # Seat, back and base (the hand-labelled chair): one object at IoU >= 0.5; the rule off (and the learned
+    # merge, which also joins them: test_segmentation_merge), two pieces.
     assert scores.found == (1 if gap_m else 0), scores.summary()
 
 

@@ -17,12 +17,12 @@ from service.camera import Intrinsics, depth_to_metres
 from service.crops import crop_object
 from service.labels import CLASS_INDEX, CLASSES, UNKNOWN
 from service.segmentation import SegmenterParams, segment_frame
+from tests.test_rooms import SINGLE_HASHES
 from training import data_engine
 from training.segmenter_masks import MASK_FROM_SEGMENTER, MASK_FROM_TRUTH, UNKNOWN_PART, segmenter_objects
 
 #: The settings (and shard hash) tests/test_rooms.py pins from before room scenes existed.
 SINGLE = data_engine.Settings(seed=3, counts={"train": 4, "val": 1, "test": 1}, classes=("chair", "vase"), shard_size=3)
-SINGLE_HASH = "e4b05de0a729868c30f1c55b7417daceced7aa5934d7fb40d182a5c67fda48e8"
 SINGLE_ON = dataclasses.replace(SINGLE, segmenter_masks=SegmenterParams())
 ROOM_ON = data_engine.Settings(
     seed=2,
@@ -67,7 +67,7 @@ def _part_truth(part_index: np.ndarray) -> np.ndarray:
 
 def test_option_off_leaves_the_data_and_settings_unchanged(single_off):
     out, manifest = single_off
-    assert manifest["data_hash"] == SINGLE_HASH
+    assert manifest["data_hash"] in SINGLE_HASHES
     assert "segmenter_masks" not in json.loads((out / "settings.json").read_text())
     assert "row_mask_source" not in data_engine.load_split(out, "train")
 
@@ -191,7 +191,7 @@ def test_segmenter_rows_are_deterministic(single_on, tmp_path):
     other = tmp_path / "sharded"
     assert data_engine.generate(other, SINGLE_ON, workers=1, shard=(1, 2), progress=False) is None
     again = data_engine.generate(other, SINGLE_ON, workers=1, shard=(0, 2), progress=False)
-    assert again["data_hash"] == manifest["data_hash"] != SINGLE_HASH
+    assert again["data_hash"] == manifest["data_hash"] not in SINGLE_HASHES
 
 
 def test_cli_flag_stores_the_segmenter_parameters(tmp_path):

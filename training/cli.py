@@ -76,6 +76,9 @@ def generate(
     scenes_kind: str = typer.Option(
         "single", "--scenes-kind", help="single (one object alone, the paper's) | room (training.rooms)."
     ),
+    room_preset: str = typer.Option(
+        "default", "--room-preset", help="Room scenes: default | clutter (4-10 distractors crowded on tables)."
+    ),
     classes: str | None = typer.Option(None, "--classes", help="Comma-separated subset of classes."),
     segmenter_masks: bool = typer.Option(
         False, "--segmenter-masks", help="Also add rows segmented by the service's bottom-up segmenter (shards only)."
@@ -122,6 +125,12 @@ def generate(
         return
     if scenes_kind not in data_engine.SCENES_KINDS:
         _fail(f"--scenes-kind must be one of {', '.join(data_engine.SCENES_KINDS)}, got {scenes_kind!r}", code=2)
+    from training.rooms import PRESETS
+
+    if room_preset not in PRESETS:
+        _fail(f"--room-preset must be one of {', '.join(PRESETS)}, got {room_preset!r}", code=2)
+    if room_preset != "default" and scenes_kind != "room":
+        _fail("--room-preset is for --scenes-kind room", code=2)
     counts = data_engine.default_counts(scenes)
     if test_scenes is not None:
         counts["test"] = test_scenes
@@ -134,6 +143,7 @@ def generate(
         noise=noise,
         segmenter=segmenter,
         scenes_kind=scenes_kind,
+        room=PRESETS[room_preset],
         segmenter_masks=SegmenterParams() if segmenter_masks else None,
         appearance=AppearanceConfig(enabled=appearance),
     )
@@ -384,6 +394,46 @@ def evaluate_real(
     text = format_real(report, model.name)
     (out / "real.md").write_text(text + "\n")
     typer.echo(text)
+
+
+@app.command("fit-merge")
+def fit_merge(
+    frames: list[Path] = typer.Option(..., "--frames", help="Frame folders with NAME.instances.png (a val split)."),
+    out: Path = typer.Option(
+        Path("service/segmentation/merge_trees.json"), "--out", help="Where the fitted trees go (JSON)."
+    ),
+    model: Path | None = typer.Option(None, "--model", help="Take the segmenter's parameters from this model."),
+    trees: int = typer.Option(150, "--trees", help="Boosted trees."),
+    depth: int = typer.Option(4, "--depth", help="Depth of each tree."),
+    min_leaf: int = typer.Option(20, "--min-leaf", help="Fewest pairs in a leaf."),
+    seed: int = typer.Option(0, "--seed", help="Random seed of the fit."),
+) -> None:
+    """Fit the segmenter's learned merge of neighbouring objects (service.segmentation.merge) on frames with
+    per-pixel object truth, e.g. `part-train generate --scenes-kind room --scenes 0 --val-scenes N --frames`."""
+    from service.segmentation import SegmenterParams
+    from training.merge_fit import collect, fit_trees
+
+    for folder in frames:
+        if not folder.is_dir():
+            _fail(f"not a folder of frames: {folder}")
+    params = SegmenterParams()
+    if model is not None:
+        from service.model import ModelError, PartModel
+
+        try:
+            params = SegmenterParams.from_dict(PartModel(model).metadata.segmenter)
+        except (ModelError, ValueError) as exc:
+            _fail(f"cannot read the segmenter's parameters from {model}: {exc}")
+    x, y = collect(frames, params)
+    if len(y) == 0:
+        _fail("the frames gave no pair of neighbouring objects (do they have NAME.instances.png?)")
+    try:
+        fitted = fit_trees(x, y, trees=trees, depth=depth, min_leaf=min_leaf, seed=seed)
+    except ValueError as exc:
+        _fail(str(exc))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(fitted.to_dict(), separators=(",", ":")) + "\n")
+    typer.echo(f"fitted {trees} trees on {len(y)} pairs ({int(y.sum())} of one object); wrote {out}")
 
 
 @app.command()

@@ -72,6 +72,13 @@ class RoomConfig:
     attempts: int = 30
 
 
+#: Room scenes with cluttered tables, as real tabletop frames show them (the mOSD scenes): small distractors
+#: crowded side by side on one or two tables near the camera, one or two objects of the 8 classes.
+CLUTTERED = RoomConfig(class_objects=(1, 2), distractors=(4, 10), tables=(1, 2), p_on_table=0.95, table_nearest_m=0.8)
+#: The presets ``part-train generate --room-preset`` chooses from.
+PRESETS = {"default": RoomConfig(), "clutter": CLUTTERED}
+
+
 @dataclass
 class Layout:
     """A drawn room: its view (camera, light, walls) and its posed objects with their truth."""

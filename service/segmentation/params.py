@@ -125,6 +125,9 @@ class SegmenterParams:
     hidden_gap_m: float = 0.6
     hidden_rise_m: float = 0.05
     hidden_min_rows: int = 2
+    #: Two neighbouring objects join when the learned merge (``service.segmentation.merge``) gives them at least
+    #: this probability of lying on one object (above 1 = off).
+    merge_min_probability: float = 0.6
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02

@@ -1,0 +1,223 @@
+"""Learned merge of neighbouring objects: pieces of one object that the rules of ``objects`` left apart.
+
+The rules join pieces with one kind of evidence each (a leg under a top, a post under a belly, two halves behind
+an occluder); what remains apart are pieces whose evidence is spread over several cues at once. For every pair
+of objects within ``MERGE_REACH_PATCHES`` of each other in the image, :func:`pair_features` measures those cues
+(sizes, 3-D gap, heights above the ground, footprints on it, depth order, how level their surfaces are, image
+overlap), and a small gradient-boosted tree ensemble (:class:`MergeTrees`, fitted on room frames of instances
+seen in training by ``training.merge_fit``) gives the probability that both lie on one truth object. Pairs at
+or above ``SegmenterParams.merge_min_probability`` join (transitively). The trees travel in the model file's
+metadata (``segmenter_merge``) beside the segmenter's parameters; a model without them uses the trees shipped
+with the service (``merge_trees.json``).
+
+Camera frame (OpenCV, metres); heights are distances above the ground plane (the first plane), metres.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from service.segmentation.graph import relabel
+from service.segmentation.objects import _groups, _neighbour_pairs, _plane_axes
+from service.segmentation.patches import PatchGrid
+from service.segmentation.planes import Plane
+
+#: Pairs of objects within this many patches of each other in the image are candidates.
+MERGE_REACH_PATCHES = 8
+#: Points per object the 3-D gap is measured over (evenly spaced patches).
+GAP_POINTS = 150
+#: Margin the larger object's footprint box is grown by before the smaller one's is tested against it, metres.
+FOOTPRINT_MARGIN_M = 0.05
+#: The pair features, in the order the trees index them (a: the larger object by pixels, b: the smaller).
+FEATURES = (
+    "log_pixels_a",  # natural log of a's pixels
+    "log_pixels_b",
+    "gap_m",  # smallest 3-D distance between their patch centroids
+    "top_b_over_bottom_a_m",  # b's highest point above the ground minus a's lowest
+    "footprint_inside",  # share of b's footprint box (on the ground) inside a's, grown by FOOTPRINT_MARGIN_M
+    "footprint_distance_m",  # distance between the centres of their footprint boxes on the ground
+    "depth_b_minus_a_m",  # mean depth of b minus a's (> 0: b behind a)
+    "level_a",  # mean |n . ground normal| of a's patches (1: all level surfaces, 0: all upright)
+    "level_b",
+    "columns_inside",  # share of b's image columns within a's
+    "top_row_offset",  # (b's top row - a's top row) / a's height in rows
+    "top_a_over_top_b_m",  # a's highest point above the ground minus b's highest
+    "height_m",  # from the lower one's lowest point to the higher one's highest: how tall both are together
+)
+_DEFAULT_FILE = Path(__file__).with_name("merge_trees.json")
+
+
+@dataclass(frozen=True)
+class MergeTrees:
+    """A binary gradient-boosted ensemble of regression trees: probability = sigmoid(``init`` + ``rate`` *
+    the sum of each tree's leaf value). Trees as (T, N) arrays over their nodes: ``feature`` index (-1 at a
+    leaf), ``threshold`` (go left when the feature is <= it), ``left`` / ``right`` child node, ``value``."""
+
+    features: tuple[str, ...]
+    init: float
+    rate: float
+    feature: np.ndarray
+    threshold: np.ndarray
+    left: np.ndarray
+    right: np.ndarray
+    value: np.ndarray
+    depth: int
+
+    def to_dict(self) -> dict:
+        return {
+            "features": list(self.features),
+            "init": self.init,
+            "rate": self.rate,
+            "depth": self.depth,
+            "trees": [
+                {k: getattr(self, k)[t].tolist() for k in ("feature", "threshold", "left", "right", "value")}
+                for t in range(self.feature.shape[0])
+            ],
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict) -> MergeTrees:
+        """Trees from :meth:`to_dict` output; ValueError when they do not fit :data:`FEATURES` or are malformed."""
+        try:
+            features = tuple(data["features"])
+            if features != FEATURES:
+                raise ValueError(f"merge trees are for features {list(features)}, this service computes {FEATURES}")
+            trees = data["trees"]
+            size = max(len(t["feature"]) for t in trees)
+
+            def stack(key, fill, dtype):
+                out = np.full((len(trees), size), fill, dtype=dtype)
+                for i, t in enumerate(trees):
+                    out[i, : len(t[key])] = t[key]
+                return out
+
+            merged = cls(
+                features,
+                float(data["init"]),
+                float(data["rate"]),
+                stack("feature", -1, np.int64),
+                stack("threshold", 0.0, np.float64),
+                stack("left", -1, np.int64),
+                stack("right", -1, np.int64),
+                stack("value", 0.0, np.float64),
+                int(data["depth"]),
+            )
+        except (KeyError, TypeError, IndexError) as exc:
+            raise ValueError(f"malformed merge trees: {exc!r}") from None
+        inner = merged.feature >= 0
+        if (merged.feature >= len(FEATURES)).any() or ((merged.left >= size) | (merged.right >= size)).any():
+            raise ValueError("malformed merge trees: a node refers to a feature or child that does not exist")
+        if (inner & ((merged.left < 0) | (merged.right < 0))).any() or not np.isfinite(merged.threshold).all():
+            raise ValueError("malformed merge trees: an inner node lacks a child or a finite threshold")
+        return merged
+
+    def probability(self, x: np.ndarray) -> np.ndarray:
+        """(P,) probability that each pair of ``x`` (P, len(FEATURES)) lies on one object."""
+        trees = np.arange(self.feature.shape[0])[:, None]
+        node = np.zeros((self.feature.shape[0], x.shape[0]), dtype=np.int64)
+        pairs = np.arange(x.shape[0])[None, :]
+        for _ in range(self.depth):
+            f = self.feature[trees, node]
+            inner = f >= 0
+            go_left = x[pairs, np.maximum(f, 0)] <= self.threshold[trees, node]
+            node = np.where(inner, np.where(go_left, self.left[trees, node], self.right[trees, node]), node)
+        raw = self.init + self.rate * self.value[trees, node].sum(axis=0)
+        return 1.0 / (1.0 + np.exp(-raw))
+
+
+@functools.cache
+def default_trees() -> MergeTrees:
+    """The trees shipped with the service (``merge_trees.json``)."""
+    return MergeTrees.from_dict(json.loads(_DEFAULT_FILE.read_text()))
+
+
+def pair_features(grid: PatchGrid, labels: np.ndarray, count: int, ground: Plane) -> tuple[np.ndarray, np.ndarray]:
+    """Candidate pairs (P, 2) of object ids (a, b; a the larger by pixels) of ``labels`` (R, C) (ids 1..count) and
+    their (P, len(FEATURES)) float64 features."""
+    pairs = sorted(_neighbour_pairs(labels, MERGE_REACH_PATCHES))
+    if not pairs:
+        return np.zeros((0, 2), dtype=np.int64), np.zeros((0, len(FEATURES)))
+    ids = np.array(pairs, dtype=np.int64)
+    pixels = np.bincount(labels.ravel(), weights=grid.pixel_count.ravel(), minlength=count + 1)
+    swap = pixels[ids[:, 0]] < pixels[ids[:, 1]]
+    ids[swap] = ids[swap][:, ::-1]
+    # The patches of the objects in some pair, grouped by object: per-object reductions over slices of them.
+    order, starts = _groups(labels, count)
+    used = np.unique(ids)
+    cells = np.concatenate([order[starts[k] : starts[k + 1]] for k in used])
+    bounds = np.concatenate([[0], np.cumsum(starts[used + 1] - starts[used])])
+    slot = np.zeros(count + 1, dtype=np.int64)
+    slot[used] = np.arange(len(used))
+    normal = np.asarray(ground.normal, dtype=np.float64)
+    p = grid.points.reshape(-1, 3)[cells].astype(np.float64)
+    height = p @ normal + ground.offset
+    level = np.abs(grid.normals.reshape(-1, 3)[cells].astype(np.float64) @ normal)
+    uv = p @ _plane_axes(ground.normal).astype(np.float64)
+    rows, cols = np.divmod(cells, labels.shape[1])
+    first = bounds[:-1]
+    top, bottom = np.maximum.reduceat(height, first), np.minimum.reduceat(height, first)
+    lo, hi = np.minimum.reduceat(uv, first), np.maximum.reduceat(uv, first)
+    col0, col1 = np.minimum.reduceat(cols, first), np.maximum.reduceat(cols, first)
+    row0, row1 = np.minimum.reduceat(rows, first), np.maximum.reduceat(rows, first)
+    mean_level = np.add.reduceat(level, first) / np.diff(bounds)
+    depth = np.add.reduceat(p[:, 2], first) / np.diff(bounds)
+    spans = zip(first, bounds[1:], strict=True)
+    sample = [p[np.linspace(i, j - 1, min(j - i, GAP_POINTS)).astype(np.int64)] for i, j in spans]
+    a, b = slot[ids[:, 0]], slot[ids[:, 1]]
+    gap = np.sqrt(np.maximum([_closest_squared(sample[i], sample[j]) for i, j in zip(a, b, strict=True)], 0.0))
+    overlap = np.minimum(hi[a] + FOOTPRINT_MARGIN_M, hi[b]) - np.maximum(lo[a] - FOOTPRINT_MARGIN_M, lo[b])
+    inside = np.prod(np.clip(overlap, 0, None), axis=1) / np.maximum(np.prod(hi[b] - lo[b], axis=1), 1e-4)
+    shared_columns = np.clip(np.minimum(col1[a], col1[b]) - np.maximum(col0[a], col0[b]) + 1, 0, None)
+    x = np.stack(
+        [
+            np.log(pixels[ids[:, 0]]),
+            np.log(pixels[ids[:, 1]]),
+            gap,
+            top[b] - bottom[a],
+            inside,
+            np.linalg.norm((lo[a] + hi[a] - lo[b] - hi[b]) / 2, axis=1),
+            depth[b] - depth[a],
+            mean_level[a],
+            mean_level[b],
+            shared_columns / (col1[b] - col0[b] + 1),
+            (row0[b] - row0[a]) / (row1[a] - row0[a] + 1),
+            top[a] - top[b],
+            np.maximum(top[a], top[b]) - np.minimum(bottom[a], bottom[b]),
+        ],
+        axis=1,
+    )
+    return ids, x
+
+
+def _closest_squared(p: np.ndarray, q: np.ndarray) -> float:
+    """Smallest squared distance between the rows of ``p`` (N, 3) and ``q`` (M, 3)."""
+    return float(((p * p).sum(axis=1)[:, None] + (q * q).sum(axis=1)[None, :] - 2.0 * p @ q.T).min())
+
+
+def merge_objects(
+    grid: PatchGrid, labels: np.ndarray, count: int, planes: list[Plane], trees: MergeTrees, min_probability: float
+) -> tuple[int, np.ndarray]:
+    """(count, (R, C) object ids 1..count) with the pairs the trees give at least ``min_probability`` joined;
+    unchanged without a ground plane, with fewer than two objects, or at ``min_probability`` > 1."""
+    if count < 2 or not planes or min_probability > 1:
+        return count, labels
+    pairs, x = pair_features(grid, labels, count, planes[0])
+    join = pairs[trees.probability(x) >= min_probability] if len(pairs) else pairs
+    if len(join) == 0:
+        return count, labels
+    parent = np.arange(count + 1)
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            k = parent[k]
+        return k
+
+    for a, b in join:
+        ra, rb = root(int(a)), root(int(b))
+        parent[max(ra, rb)] = min(ra, rb)
+    return relabel(labels, np.array([root(k) for k in range(count + 1)]))

@@ -1,0 +1,104 @@
+"""Fit the segmenter's learned merge (``service.segmentation.merge``) on frames with per-pixel object truth.
+
+Every frame of the given folders (``part-train generate --frames``: ``NAME.instances.png`` object ids) is
+segmented up to the objects (the rules of ``service.segmentation.objects``, with ``params``); each pair of
+neighbouring objects gets :func:`service.segmentation.merge.pair_features` and the label "one object": both
+objects' majority truth id (over their patches' centre pixels) is the same object, holding more than half of
+each. A scikit-learn ``GradientBoostingClassifier`` (log-loss, shallow trees) is fitted on them and exported as
+:class:`~service.segmentation.merge.MergeTrees`, checked to give scikit-learn's probabilities.
+
+Fit on frames of instances seen in training (a validation split: ``--scenes 0 --val-scenes N``), never on the
+test split the mask-free evaluation scores.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from service.camera import depth_to_metres
+from service.frame_folders import list_frames, load_options
+from service.options import parse_options
+from service.segmentation import SegmenterParams, _check_depth
+from service.segmentation.merge import FEATURES, MergeTrees, pair_features
+from service.segmentation.objects import find_objects
+from service.segmentation.patches import build_patches
+from service.segmentation.planes import find_planes
+
+
+def frame_pairs(files, params: SegmenterParams) -> tuple[np.ndarray, np.ndarray] | None:
+    """(features (P, F), labels (P,) bool) of one frame's candidate pairs; None without instance truth."""
+    truth_png = files.folder / f"{files.name}.instances.png"
+    if not truth_png.is_file():
+        return None
+    options = parse_options({k: v for k, v in load_options(files).items() if k != "objects"})
+    depth = cv2.imread(str(files.depth), cv2.IMREAD_UNCHANGED)
+    z = _check_depth(depth_to_metres(depth, options.depth_scale), params)
+    grid = build_patches(z, options.intrinsics(), params)
+    planes, plane_label, outline = find_planes(grid, params)
+    count, labels = find_objects(grid, plane_label, planes, outline, params)
+    if count < 2 or not planes:
+        return None
+    pairs, x = pair_features(grid, labels, count, planes[0])
+    if len(pairs) == 0:
+        return None
+    s = params.patch_px
+    truth = cv2.imread(str(truth_png), cv2.IMREAD_UNCHANGED).astype(np.int64)
+    centre = truth[s // 2 :: s, s // 2 :: s][: labels.shape[0], : labels.shape[1]]
+    major, share = np.zeros(count + 1, np.int64), np.zeros(count + 1)
+    for k in range(1, count + 1):
+        ids, n = np.unique(centre[labels == k], return_counts=True)
+        major[k], share[k] = ids[n.argmax()], n.max() / n.sum()
+    a, b = pairs[:, 0], pairs[:, 1]
+    same = (major[a] == major[b]) & (major[a] > 0) & (share[a] > 0.5) & (share[b] > 0.5)
+    return x, same
+
+
+def collect(folders: list[Path], params: SegmenterParams) -> tuple[np.ndarray, np.ndarray]:
+    """Features and labels of every frame of ``folders``."""
+    xs, ys = [np.zeros((0, len(FEATURES)))], [np.zeros(0, bool)]
+    for folder in folders:
+        for files in list_frames(folder):
+            found = frame_pairs(files, params)
+            if found is not None:
+                xs.append(found[0])
+                ys.append(found[1])
+    return np.concatenate(xs), np.concatenate(ys)
+
+
+def fit_trees(
+    x: np.ndarray, y: np.ndarray, trees: int = 150, depth: int = 4, min_leaf: int = 20, seed: int = 0
+) -> MergeTrees:
+    """A ``GradientBoostingClassifier`` of ``trees`` trees of ``depth`` (leaves of at least ``min_leaf`` pairs)
+    fitted on (x, y), as MergeTrees."""
+    from sklearn.ensemble import GradientBoostingClassifier
+
+    if y.all() or not y.any():
+        raise ValueError("the frames gave pairs of one label only; fit needs both merged and separate pairs")
+    clf = GradientBoostingClassifier(
+        n_estimators=trees, max_depth=depth, min_samples_leaf=min_leaf, learning_rate=0.1, random_state=seed
+    )
+    clf.fit(x, y)
+    exported = MergeTrees.from_dict(
+        {
+            "features": list(FEATURES),
+            "init": float(clf._raw_predict_init(x[:1])[0, 0]),
+            "rate": clf.learning_rate,
+            "depth": depth,
+            "trees": [
+                {
+                    "feature": np.where(t.children_left >= 0, t.feature, -1).tolist(),
+                    "threshold": t.threshold.tolist(),
+                    "left": t.children_left.tolist(),
+                    "right": t.children_right.tolist(),
+                    "value": t.value[:, 0, 0].tolist(),
+                }
+                for t in (est[0].tree_ for est in clf.estimators_)
+            ],
+        }
+    )
+    if not np.allclose(exported.probability(x), clf.predict_proba(x)[:, 1], atol=1e-9):
+        raise AssertionError("the exported trees do not reproduce scikit-learn's probabilities")
+    return exported
