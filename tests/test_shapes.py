@@ -209,3 +209,19 @@ def test_unknown_style_and_part_are_rejected():
         assemble("chair", [("wheel", box([1, 1, 1], (0, 0, 0)))])
     with pytest.raises(ValueError, match="face_parts"):
         PartMesh(mesh=box([1, 1, 1], (0, 0, 0)), face_parts=np.zeros(3), class_name="chair")
+
+
+def test_a_tube_round_a_flat_ring_stays_finite_at_its_corners():
+    """A four-legged stool's foot ring: a closed square in a horizontal plane. The frame carried along the path
+    meets the third corner with the carried normal along the tangent; the frame turns with the path instead of
+    dividing by zero (a chair of the training split, seed 0, failed so)."""
+    from training.shapes.primitives import tube
+
+    corners = np.array([[np.cos(a), np.sin(a), 0.0] for a in np.radians([135.0, 225.0, 315.0, 45.0])]) * 0.13
+    for turn in (0.0, 1e-3):  # exactly flat, and slightly tilted
+        ring = corners + np.array([0.0, 0.0, 0.17]) + np.array([0.0, 0.0, turn]) * np.arange(4)[:, None]
+        path = np.vstack([ring, ring[:1]])
+        vertices = np.asarray(tube(path, 0.01, sections=8).vertices)
+        assert np.isfinite(vertices).all()
+        loops = vertices[: 5 * 8].reshape(5, 8, 3)  # one loop of 8 per path point, caps after
+        assert np.allclose(np.linalg.norm(loops - path[:, None], axis=-1), 0.01)

@@ -140,12 +140,27 @@ def tube(points: np.ndarray, radius: float, sections: int = 8) -> trimesh.Trimes
     normal = np.cross(tangents[0], seed)
     angles = np.linspace(0.0, 2 * np.pi, sections, endpoint=False)
     loops = []
+    previous = tangents[0]
     for point, tangent in zip(pts, tangents, strict=True):
-        normal = normal - normal.dot(tangent) * tangent
-        normal /= np.linalg.norm(normal)
+        projected = normal - normal.dot(tangent) * tangent
+        length = np.linalg.norm(projected)
+        if length > 1e-6:
+            normal = projected / length
+        else:  # the path turned onto the carried normal (a corner of a flat ring): rotate the frame with the tangent
+            normal = _turn(normal, previous, tangent)
+        previous = tangent
         binormal = np.cross(tangent, normal)
         loops.append(point + radius * (np.outer(np.cos(angles), normal) + np.outer(np.sin(angles), binormal)))
     return loft(loops)
+
+
+def _turn(vector: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``vector`` turned by the smallest rotation that takes unit ``a`` to unit ``b`` (Rodrigues); unchanged when
+    they are (anti)parallel."""
+    axis, c = np.cross(a, b), float(a.dot(b))
+    if np.linalg.norm(axis) < 1e-12:
+        return vector
+    return vector * c + np.cross(axis, vector) + axis * axis.dot(vector) / (1.0 + c)
 
 
 def arc(center: Sequence[float], radius: float, start: float, stop: float, n: int, plane: str = "xz") -> np.ndarray:
