@@ -231,16 +231,14 @@ def test_room_scenes_are_deterministic(pools, scenes, room_dataset, tmp_path):
     assert manifest["data_hash"] == json.loads((room_dataset / "manifest.json").read_text())["data_hash"]
 
 
-#: sha256 of the shards of ``SINGLE`` as generated before room scenes existed (the paper's protocol).
+#: The paper's single-object protocol, small.
 SINGLE = data_engine.Settings(seed=3, counts={"train": 4, "val": 1, "test": 1}, classes=("chair", "vase"), shard_size=3)
-#: The single-object data of ``SINGLE``, byte for byte. The bytes depend on the host as well as on the code: with
-#: the same code and packages, the 2-core hosts of 2026-12-15 gave the first and an AMD EPYC host without AVX-512
-#: (2026-12-21) the second (the last bits of floating-point maths differ between CPUs). A change to the code that
-#: makes single-object data gives neither.
-SINGLE_HASHES = {
-    "e4b05de0a729868c30f1c55b7417daceced7aa5934d7fb40d182a5c67fda48e8",
-    "4d9b2cc8e1d038284afd7bcd8d751c63bb288684b5f2035e66e8f924c08fccf1",
-}
+#: The single-object data of ``SINGLE``, byte for byte (any change to the code that makes single-object data changes
+#: it). Until 2026-12-21 the same code and packages gave e4b05de0... on one host and 4d9b2cc8... on another; the one
+#: place found where rounding decided the bytes: a tube round a flat ring (a stool's foot ring) took its cross-section
+#: frame at a corner from a vector of rounding noise. The frame now turns with the path there
+#: (training.shapes.primitives.tube).
+SINGLE_HASHES = {"8b5d5f57114de701935b61a420160adc1842c2ceac2ccdf530dd80e3ce288241"}
 
 
 def test_single_object_data_is_unchanged(tmp_path):
