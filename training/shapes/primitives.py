@@ -144,10 +144,8 @@ def tube(points: np.ndarray, radius: float, sections: int = 8) -> trimesh.Trimes
     for point, tangent in zip(pts, tangents, strict=True):
         projected = normal - normal.dot(tangent) * tangent
         length = np.linalg.norm(projected)
-        if length > 1e-6:
-            normal = projected / length
-        else:  # the path turned onto the carried normal (a corner of a flat ring): rotate the frame with the tangent
-            normal = _turn(normal, previous, tangent)
+        # Where the path turned onto the carried normal (a corner of a flat ring), the frame turns with the tangent.
+        normal = projected / length if length > 1e-6 else _turn(normal, previous, tangent)
         previous = tangent
         binormal = np.cross(tangent, normal)
         loops.append(point + radius * (np.outer(np.cos(angles), normal) + np.outer(np.sin(angles), binormal)))
