@@ -26,6 +26,7 @@ from service.segmentation.merge import FEATURES, MergeTrees, pair_features
 from service.segmentation.objects import find_objects
 from service.segmentation.patches import build_patches
 from service.segmentation.planes import find_planes
+from service.segmentation.scoring import overlap_by_id
 
 
 def frame_pairs(files, params: SegmenterParams) -> tuple[np.ndarray, np.ndarray] | None:
@@ -47,10 +48,8 @@ def frame_pairs(files, params: SegmenterParams) -> tuple[np.ndarray, np.ndarray]
     s = params.patch_px
     truth = cv2.imread(str(truth_png), cv2.IMREAD_UNCHANGED).astype(np.int64)
     centre = truth[s // 2 :: s, s // 2 :: s][: labels.shape[0], : labels.shape[1]]
-    major, share = np.zeros(count + 1, np.int64), np.zeros(count + 1)
-    for k in range(1, count + 1):
-        ids, n = np.unique(centre[labels == k], return_counts=True)
-        major[k], share[k] = ids[n.argmax()], n.max() / n.sum()
+    counts = overlap_by_id(labels, centre)  # (count + 1, truth ids + 1) patches of each object on each truth id
+    major, share = counts.argmax(axis=1), counts.max(axis=1) / np.maximum(counts.sum(axis=1), 1)
     a, b = pairs[:, 0], pairs[:, 1]
     same = (major[a] == major[b]) & (major[a] > 0) & (share[a] > 0.5) & (share[b] > 0.5)
     return x, same

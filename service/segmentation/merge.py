@@ -6,9 +6,9 @@ of objects within ``MERGE_REACH_PATCHES`` of each other in the image, :func:`pai
 (sizes, 3-D gap, heights above the ground, footprints on it, depth order, how level their surfaces are, image
 overlap), and a small gradient-boosted tree ensemble (:class:`MergeTrees`, fitted on room frames of instances
 seen in training by ``training.merge_fit``) gives the probability that both lie on one truth object. Pairs at
-or above ``SegmenterParams.merge_min_probability`` join (transitively). The trees travel in the model file's
-metadata (``segmenter_merge``) beside the segmenter's parameters; a model without them uses the trees shipped
-with the service (``merge_trees.json``).
+or above ``SegmenterParams.merge_min_probability`` join (transitively). The threshold travels in the model file's
+metadata with the other parameters; the trees ship with the service (``merge_trees.json``), as the rules' code
+does, and ``segment_frame(..., merge=...)`` takes others.
 
 Camera frame (OpenCV, metres); heights are distances above the ground plane (the first plane), metres.
 """
