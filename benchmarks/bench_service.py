@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import contextlib
 import functools
 import io
@@ -260,7 +261,8 @@ async def load(
     with the server's ``pid``, ``peak_rss`` is its largest RSS (MB) during the level. ``honour_retry_after``: a
     refused worker waits ``Retry-After-Ms`` (else ``Retry-After``) before its next request, as the project's
     clients do (otherwise it sends again at once, the worst case)."""
-    latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0}
+    latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0, "max_retry_ms": 0}
+    failures: collections.Counter[str] = collections.Counter()  # errors by exception type
     peak = [0.0]
     payload, prebuilt = _payload(files), raw_request(url, files)
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
@@ -278,8 +280,9 @@ async def load(
                     else:
                         response = await http.post("/v1/perceive", files=payload)
                         status, headers = response.status_code, response.headers
-                except (httpx.HTTPError, OSError, ValueError, asyncio.IncompleteReadError, TimeoutError):
+                except (httpx.HTTPError, OSError, ValueError, asyncio.IncompleteReadError, TimeoutError) as exc:
                     status, headers = None, {}
+                    failures[type(exc).__name__] += 1
                     await connection.close()
                 if status == 200:
                     counts["ok"] += 1
@@ -288,6 +291,8 @@ async def load(
                 elif status == 503:
                     counts["refused"] += 1
                     counts["retry_after"] += "retry-after" in headers
+                    if "retry-after-ms" in headers:
+                        counts["max_retry_ms"] = max(counts["max_retry_ms"], int(headers["retry-after-ms"]))
                     if honour_retry_after and "retry-after-ms" in headers:
                         await asyncio.sleep(float(headers["retry-after-ms"]) / 1000)
                     elif honour_retry_after and "retry-after" in headers:
@@ -315,6 +320,8 @@ async def load(
         "n": counts["sent"],
         "ok": counts["ok"],
         "errors": counts["errors"],
+        "failures": dict(failures),
+        "max_retry_after_ms": counts["max_retry_ms"],
         "refused": counts["refused"],
         "refused_with_retry_after": counts["retry_after"],
         "p50": np.percentile(lat, 50),
@@ -459,6 +466,8 @@ def main() -> None:
                     f"{r['p95']:>8.2f} {r['p99']:>8.2f} {r['fps']:>8.1f} {r['p50'] / onnx_ms:>9.1f} "
                     f"{r['server_cpu_ms']:>7.1f} {r['client_cpu_ms']:>7.1f} {r['steal']:>6.0%} {r['peak_rss']:>7.0f}"
                 )
+                if r["failures"]:
+                    print(f"      errors: {', '.join(f'{n} {name}' for name, n in r['failures'].items())}")
                 if r["refused"] != r["refused_with_retry_after"]:
                     print(f"      {r['refused'] - r['refused_with_retry_after']} refusals without Retry-After")
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")

@@ -177,14 +177,44 @@ async def test_full_service_answers_503_with_retry_after_and_stays_ready(app):
 async def test_a_refused_request_keeps_its_connection_unless_its_body_is_too_long(tiny_model_path):
     settings = Settings(model=tiny_model_path, max_in_flight=1, max_queue=0, max_body_mb=1)
     app = create_app(settings, model=PartModel(tiny_model_path, intra_op_threads=1))
-    transport = httpx.ASGITransport(app=app)
-    client = httpx.AsyncClient(transport=transport, base_url="http://test")
-    async with client, app.state.service.admission.admit():
-        small = await client.post("/v1/perceive", **multipart(encode_frame(synthetic_frame(64, 64))))
-        large = await client.post("/v1/perceive", content=b"x" * (settings.max_body_bytes + 1))
+    first, second = (httpx.ASGITransport(app=app, client=("127.0.0.1", port)) for port in (5001, 5002))
+    async with app.state.service.admission.admit():  # two connections: neither resends before its turn
+        async with httpx.AsyncClient(transport=first, base_url="http://test") as client:
+            small = await client.post("/v1/perceive", **multipart(encode_frame(synthetic_frame(64, 64))))
+        async with httpx.AsyncClient(transport=second, base_url="http://test") as client:
+            large = await client.post("/v1/perceive", content=b"x" * (settings.max_body_bytes + 1))
     assert small.status_code == large.status_code == 503
     assert "connection" not in small.headers  # the body was read and dropped: the connection serves the retry
     assert large.headers["connection"] == "close"  # too long to read: the connection is closed instead
+
+
+async def test_a_client_that_resends_before_its_turn_is_refused_at_its_turn(app):
+    state = app.state.service
+    state.admission.max_retry_after_s = 0.3  # every turn within 0.3 s: a short test
+    files = multipart(encode_frame(synthetic_frame(64, 64)))
+    eager, patient = (httpx.ASGITransport(app=app, client=("127.0.0.1", port)) for port in (6001, 6002))
+    async with state.admission.admit(), httpx.AsyncClient(transport=eager, base_url="http://test") as client:
+        t0 = time.perf_counter()
+        first = await client.post("/v1/perceive", **files)
+        refused_s = time.perf_counter() - t0
+        turn_s = int(first.headers["retry-after-ms"]) / 1000
+        t0 = time.perf_counter()
+        again = await client.post("/v1/perceive", **files)  # at once, not waiting its Retry-After
+        held_s = time.perf_counter() - t0
+        async with httpx.AsyncClient(transport=patient, base_url="http://test") as other:
+            t0 = time.perf_counter()
+            other_first = await other.post("/v1/perceive", **files)
+            other_s = time.perf_counter() - t0
+    assert first.status_code == again.status_code == other_first.status_code == 503
+    assert 0.1 <= turn_s <= 0.3
+    assert refused_s < turn_s / 2 and other_s < turn_s / 2  # a first refusal is answered at once
+    assert held_s >= 0.8 * turn_s  # the early resend waited out the turn its first refusal gave
+    assert "retry-after" in again.headers and int(again.headers["retry-after-ms"]) >= 1
+    async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as client:
+        assert (await client.post("/v1/perceive", **files)).status_code == 200  # a free place: admitted at once
+        metrics = (await client.get("/metrics")).text
+    assert "part_refusals_held_total 1.0" in metrics
+    assert 'part_requests_refused_total{reason="queue_full"} 3.0' in metrics
 
 
 async def test_a_request_past_its_deadline_answers_503(tiny_model_path):

@@ -138,7 +138,12 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     app.state.service = state
     app.add_middleware(RequestMiddleware, metrics=state.metrics, max_body_bytes=settings.max_body_bytes)
     # The outermost: refusals cost least.
-    app.add_middleware(AdmissionMiddleware, admission=state.admission, max_body_bytes=settings.max_body_bytes)
+    app.add_middleware(
+        AdmissionMiddleware,
+        admission=state.admission,
+        max_body_bytes=settings.max_body_bytes,
+        on_hold=state.metrics.observe_held_refusal,
+    )
     install_error_handlers(app)
     app.include_router(v1.router)
     app.include_router(v2.router)

@@ -83,8 +83,17 @@ class Metrics:
             registry=self.registry,
         )
 
+        self.held = Counter(
+            "part_refusals_held",
+            "Refusals sent at the connection's last Retry-After turn because the client resent before it.",
+            registry=self.registry,
+        )
+
     def observe_refusal(self, reason: str) -> None:
         self.refused.labels(reason=reason).inc()
+
+    def observe_held_refusal(self) -> None:
+        self.held.inc()
 
     def observe_response(self, response: PerceptionResponse, parts: int) -> None:
         """A perceive answer: its stage timings (milliseconds in ``timings_ms``) and number of parts."""

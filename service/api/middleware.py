@@ -3,10 +3,12 @@ id, access log, metrics and a last-resort 500."""
 
 from __future__ import annotations
 
+import asyncio
 import json
 import re
 import time
 import uuid
+from collections.abc import Callable
 
 from starlette.datastructures import Headers, MutableHeaders
 from starlette.exceptions import HTTPException
@@ -130,12 +132,28 @@ class AdmissionMiddleware:
     logged one by one. The refused request's body is read and dropped (nothing parsed) so the connection stays
     open for the client's retry, which costs both sides less than a new connection each time; a body longer
     than ``max_body_bytes`` is not read but answered with ``Connection: close``. Other endpoints (health,
-    metrics, docs) are never queued."""
+    metrics, docs) are never queued.
 
-    def __init__(self, app: ASGIApp, admission: Admission, max_body_bytes: int):
+    ``Retry-After`` is held to per connection: a request refused on a connection before the turn its last
+    refusal gave has its 503 sent at that turn, or ``MAX_HOLD_S`` later at most (an asyncio sleep, no CPU
+    meanwhile), its ``Retry-After`` counting from then, and is counted in ``part_refusals_held_total``. A
+    client that resends at once is so refused about once a turn instead of hundreds of times a second, which
+    would spend the CPU the answers need; clients that honour ``Retry-After`` are never held. A request the
+    service can take is admitted whenever it arrives."""
+
+    #: Connections remembered before the ones whose turn has passed are forgotten.
+    PRUNE_AT = 1024
+    #: The longest a refusal is held (seconds): so long a client waits for its "busy" at most.
+    MAX_HOLD_S = 5.0
+
+    def __init__(
+        self, app: ASGIApp, admission: Admission, max_body_bytes: int, on_hold: Callable[[], None] | None = None
+    ):
         self.app = app
         self.admission = admission
         self.max_body_bytes = max_body_bytes
+        self.on_hold = on_hold
+        self._turns: dict[tuple, float] = {}  # connection (client host, port) -> perf_counter time of its turn
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] != "POST" or not _ADMITTED.match(scope["path"]):
@@ -145,7 +163,26 @@ class AdmissionMiddleware:
             async with self.admission.admit():
                 await self.app(scope, receive, send)
         except OverloadedError as exc:
-            await _refuse(exc, send, keep_alive=await _dropped_body(scope, receive, self.max_body_bytes))
+            keep_alive = await _dropped_body(scope, receive, self.max_body_bytes)
+            await self._hold_early_retry(scope, exc)
+            await _refuse(exc, send, keep_alive)
+
+    async def _hold_early_retry(self, scope: Scope, exc: OverloadedError) -> None:
+        """Sleep until the connection's last turn when this refusal came before it; record the new turn."""
+        client = scope.get("client")
+        if client is None:
+            return
+        key, now = tuple(client), time.perf_counter()
+        turn = now + exc.retry_after_s
+        held_s = min(self._turns.get(key, now) - now, exc.retry_after_s, self.MAX_HOLD_S)
+        if len(self._turns) >= self.PRUNE_AT:
+            self._turns = {k: t for k, t in self._turns.items() if t > now}
+        self._turns[key] = turn
+        if held_s > 0:
+            if self.on_hold is not None:
+                self.on_hold()
+            await asyncio.sleep(held_s)
+            exc.retry_after_s = max(turn - time.perf_counter(), 0.001)
 
 
 async def _dropped_body(scope: Scope, receive: Receive, limit: int) -> bool:
