@@ -6,6 +6,9 @@ Cases (each sent ``--repeat`` times, one at a time):
 - ``worst-within-limits``: 256 segments of 16x16 pixels in four objects of 64 (the limits' worst case);
 - ``largest-images``: rgb, depth and segments of the largest size the pixel limit allows (``--max-pixels``);
 - ``npy-lying-header``: a ``.npy`` depth whose header claims 100 GB (a few hundred bytes of body).
+- ``mask-free-noise``, ``mask-free-many-objects``, ``mask-free-largest``: no mask, so the service segments
+  the frame: depth of uniform random noise; a plane studded with 140 blocks 20 cm proud of it; the
+  largest frame (a plane) the pixel limit allows.
 
 The server's RSS is sampled every 5 ms from /proc while each request runs; the table gives its peak
 during the case, and the RSS before the first and after the last case (does memory come back?).
@@ -79,6 +82,14 @@ def cases(max_pixels: int) -> dict[str, tuple[dict, dict]]:
     np.lib.format.write_array_header_1_0(header, {"descr": "<u2", "fortran_order": False, "shape": (250000, 200000)})
     lying = header.getvalue() + b"\x00" * 64  # magic, header, and 64 of the 100 GB it claims
     out["npy-lying-header"] = ({"rgb": png(grey), "depth": lying, "segments": png(worst)}, {})
+    # Without a mask the service segments the frame itself: the same bounds must hold for its own segments.
+    noise = np.random.default_rng(0).integers(500, 4000, size=(480, 640)).astype(np.uint16)
+    out["mask-free-noise"] = ({"rgb": png(grey), "depth": png(noise)}, {})
+    studs = depth.copy()
+    yy, xx = np.mgrid[0:480, 0:640]
+    studs[(yy % 48 < 32) & (xx % 48 < 32)] -= 200  # 140 blocks 20 cm proud of the plane
+    out["mask-free-many-objects"] = ({"rgb": png(grey), "depth": png(studs)}, {})
+    out["mask-free-largest"] = ({"rgb": png(big_grey), "depth": png(big_depth)}, {})
     return out
 
 

@@ -257,8 +257,12 @@ class Perceiver:
         self.min_depth_fraction = min_depth_fraction
         self.limits = limits
         self.observe = observe
-        self.segmenter_params = (
-            SegmenterParams.from_dict(self.meta.segmenter) if self.meta.segmenter else SegmenterParams()
+        params = SegmenterParams.from_dict(self.meta.segmenter) if self.meta.segmenter else SegmenterParams()
+        # The segmenter keeps within the limits, so a frame sent without a mask never fails them.
+        self.segmenter_params = replace(
+            params,
+            max_segments=min(params.max_segments, limits.max_segments),
+            max_parts_per_object=min(params.max_parts_per_object, limits.max_segments_per_object),
         )
         self.part_classes = part_classes(self.meta.classes, self.meta.full_parts)  # the vote's class of each part
         self.needs_depth = bool(_DEPTH_CHANNELS & set(self.meta.channels))

@@ -230,6 +230,19 @@ async def test_a_request_past_its_deadline_answers_503(tiny_model_path):
         assert 'part_requests_refused_total{reason="timeout"} 1.0' in metrics
 
 
+def test_a_frame_sent_without_a_mask_keeps_within_the_limits(tiny_model_path):
+    yy, xx = np.mgrid[0:480, 0:640]
+    depth = (1500 + (800 * yy) // 480).astype(np.uint16)
+    depth[(yy % 48 < 32) & (xx % 48 < 32)] -= 200  # 140 blocks in front of a plane: many objects and pieces
+    limits = Limits(max_segments=40, max_segments_per_object=8)
+    perceiver = Perceiver(PartModel(tiny_model_path, intra_op_threads=1), limits=limits)
+    t0 = time.perf_counter()
+    answer = perceiver.perceive(Frame(np.full((480, 640), 90, np.uint8), depth, None))  # no 422: its own segments
+    assert time.perf_counter() - t0 < 2.0
+    assert answer.objects and all(len(o.segment_ids) <= 8 for o in answer.objects)
+    assert sum(len(o.segment_ids) for o in answer.objects) <= 40
+
+
 def test_many_segments_over_http_answer_422_naming_segments(app):
     from fastapi.testclient import TestClient
 

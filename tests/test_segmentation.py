@@ -333,6 +333,34 @@ def test_segments_are_bounded_per_object_and_per_frame():
     assert 0 < capped.n_segments <= 5 and int(capped.segments.max()) <= 5
 
 
+def _studded_plane(period: int = 48, side: int = 32, proud_mm: int = 200) -> np.ndarray:
+    """A plane 1.5-2.3 m away (metres) with square blocks ``proud_mm`` in front of it: many small objects."""
+    yy, xx = np.mgrid[0:480, 0:640]
+    depth = (1500 + (800 * yy) // 480).astype(np.float32)
+    depth[(yy % period < side) & (xx % period < side)] -= proud_mm
+    return depth / 1000.0
+
+
+def test_an_object_joined_from_separate_pieces_keeps_to_the_part_cap():
+    z = _studded_plane()
+    free = segment_frame(z, Intrinsics(), SegmenterParams(max_parts_per_object=1000))
+    assert max(len(ids) for ids in free.objects) > 24  # the joins made an object of many separate blocks
+    capped = segment_frame(z, Intrinsics(), SegmenterParams(max_parts_per_object=24))
+    assert capped.objects and max(len(ids) for ids in capped.objects) <= 24
+    # Capping relabels pieces, it drops none: the same pixels are object pixels.
+    assert np.array_equal(capped.segments > 0, free.segments > 0)
+
+
+def test_the_closest_distance_of_two_point_sets_is_the_brute_force_one():
+    from service.segmentation.objects import _closest_distance
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(size=(300, 3)), rng.normal(size=(200, 3)) + 4.0
+    brute = np.sqrt(((a[:, None] - b[None]) ** 2).sum(axis=2).min())
+    assert _closest_distance(a, b) == pytest.approx(brute, abs=1e-9)
+    assert _closest_distance(a, a) == pytest.approx(0.0, abs=1e-6)
+
+
 def test_params_round_trip_and_reject_nonsense():
     params = SegmenterParams(patch_px=8, concavity_tolerance_deg=12.5)
     assert SegmenterParams.from_dict(json.loads(json.dumps(params.to_dict()))) == params

@@ -389,19 +389,31 @@ def _join_floating(
         r, c = cells // cols, cells % cols
         window = mapped[max(r.min() - reach, 0) : r.max() + reach + 1, max(c.min() - reach, 0) : c.max() + reach + 1]
         best, best_d = 0, params.float_join_m
-        mine = points[cells[::2]]
+        mine = points[cells[::2]].astype(np.float64)
+        lo, hi = mine.min(axis=0), mine.max(axis=0)
         for other in np.unique(window):
             if other == 0 or other == k:
                 continue
-            theirs = points[_object_cells(groups, mapping, other)][::2]
+            theirs = points[_object_cells(groups, mapping, other)][::2].astype(np.float64)
             if len(theirs) == 0:
                 continue  # joined into another object meanwhile
-            d = float(np.sqrt(((mine[:, None, :] - theirs[None, :, :]) ** 2).sum(axis=2).min()))
+            # Their bounding boxes' gap bounds the closest distance from below: skip the pairs it rules out.
+            gap = np.maximum(np.maximum(lo - theirs.max(axis=0), theirs.min(axis=0) - hi), 0)
+            if float(np.sqrt((gap**2).sum())) >= best_d:
+                continue
+            d = _closest_distance(mine, theirs)
             if d < best_d:
                 best, best_d = int(other), d
         if best:
             mapping[mapping == k] = mapping[best] if mapping[best] else best
     return mapping
+
+
+def _closest_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Smallest distance between points ``a`` (N, 3) and ``b`` (M, 3) (float64, metres), from the expansion
+    ``|p - q|^2 = |p|^2 + |q|^2 - 2 p.q`` (one matrix product, not an (N, M, 3) array)."""
+    squared = (a * a).sum(axis=1)[:, None] + (b * b).sum(axis=1)[None, :] - 2.0 * (a @ b.T)
+    return float(np.sqrt(max(float(squared.min()), 0.0)))
 
 
 def _join_posts(

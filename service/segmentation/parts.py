@@ -61,8 +61,10 @@ def split_parts(
 ) -> tuple[np.ndarray, list[list[int]]]:
     """Part (segment) id per patch, (R, C) int32 (0 = none), and each object's segment ids.
 
-    Segment ids run 1..N object by object; at most ``max_segments`` in all: beyond that the parts of the
-    smallest objects are merged into one segment each, and the smallest objects dropped if still too many.
+    Segment ids run 1..N object by object; at most ``max_parts_per_object`` in an object (pieces that no border
+    joins to the rest, e.g. of an object the merge made of separate regions, beyond that share the segment of
+    its smallest kept piece) and ``max_segments`` in all: beyond that the parts of the smallest objects are
+    merged into one segment each, and the smallest objects dropped if still too many.
     """
     out = np.zeros(objects.shape, dtype=np.int32)
     rows, cols = np.flatnonzero(objects.any(axis=1)), np.flatnonzero(objects.any(axis=0))
@@ -90,6 +92,7 @@ def split_parts(
     root = _merge_small(sizes, owner, borders, thin, params)
     pieces = root[pieces]
 
+    sizes_after = np.bincount(pieces.ravel(), weights=counts.ravel(), minlength=len(root))
     object_pixels = np.bincount(objects.ravel(), weights=counts.ravel(), minlength=n_objects + 1)
     parts_of = {k: [] for k in range(1, n_objects + 1)}
     for piece in np.flatnonzero(root == np.arange(len(root)))[1:]:
@@ -103,6 +106,11 @@ def split_parts(
         pieces_here = sorted(parts_of[obj])
         if not pieces_here or budget == 0:
             continue
+        cap = params.max_parts_per_object
+        if len(pieces_here) > cap:  # pieces with no border to merge across: the smallest share one segment
+            by_size = sorted(pieces_here, key=lambda k: (-sizes_after[k], k))
+            root[by_size[cap:]] = by_size[cap - 1]
+            pieces_here = sorted(by_size[:cap])
         later = len(order) - rank - 1
         if len(pieces_here) > budget - min(later, budget - 1):  # leave one segment for each later object
             mapping[pieces_here] = next_id
@@ -113,7 +121,7 @@ def split_parts(
         next_id += len(ids)
         budget -= len(ids)
         objects_out.append(ids)
-    out[r0:r1, c0:c1] = mapping[pieces]
+    out[r0:r1, c0:c1] = mapping[root[pieces]]
     return out, objects_out
 
 
