@@ -7,7 +7,8 @@ pure onnxruntime time of the same 4 parts (ratio end-to-end / model), the CPU ti
 load generator spent per frame, the share of CPU time the hypervisor gave to other guests meanwhile
 ("steal": on a shared host the figures swing with it), the server's peak RSS, the share of requests
 refused with 503 (admission control: ``--max-queue``, ``--request-timeout-ms``) and the goodput
-(200s a second; ``--levels 1 8 32 128 256`` for the overload check of issue 18), and the same
+(200s a second; ``--levels 1 8 32 128 256`` for the overload check of issue 18, which measures c=8 again
+after the last level and gives each level's goodput against the mean of both c=8 runs), and the same
 concurrencies with cross-request batching off (``--max-batch 4``). ``--duration S`` adds a soak at
 concurrency 8 reporting errors and RSS growth. ``--frame PREFIX`` sends that frame's rgb and depth without a
 mask instead (the mask-free mode: the service segments it; e.g. a room frame of ``part-train generate
@@ -187,7 +188,7 @@ def compare_encodings(model: Path, encodings: list[str], per_level: int, client:
         )
         for encoding in encodings:
             files = bodies[encoding]
-            r = run_levels(url, files, [1, 8], per_level, proc.pid, client)
+            r = dict(run_levels(url, files, [1, 8], per_level, proc.pid, client))
             kb = sum(len(v) for v in files.values()) / 1024
             print(
                 f"{encoding:>8} {kb:>8.0f} {r[1]['p50']:>11.2f} {r[1]['p99']:>11.2f} {r[8]['fps']:>13.1f} "
@@ -364,15 +365,15 @@ def run_levels(
     pid: int | None = None,
     client: str = "raw",
     honour_retry_after: bool = False,
-) -> dict[int, dict]:
-    """``load`` at each concurrency after a warm-up; with the server's ``pid``, also its CPU ms per frame and
-    the load generator's (this process)."""
+) -> list[tuple[int, dict]]:
+    """``load`` at each concurrency (in order; one may repeat) after a warm-up, as (concurrency, result) pairs;
+    with the server's ``pid``, also its CPU ms per frame and the load generator's (this process)."""
     check_answer(url, files)
     asyncio.run(load(url, files, 4, 40, None, client=client))  # warm-up
-    results = {}
+    results = []
     for c in levels:
         server0, client0 = (cpu_ms(pid) if pid else 0.0), time.process_time()
-        results[c] = asyncio.run(
+        result = asyncio.run(
             load(
                 url,
                 files,
@@ -384,9 +385,10 @@ def run_levels(
                 honour_retry_after=honour_retry_after,
             )
         )
-        n = max(results[c]["ok"], 1)
-        results[c]["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
-        results[c]["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
+        n = max(result["ok"], 1)
+        result["client_cpu_ms"] = (time.process_time() - client0) * 1000 / n
+        result["server_cpu_ms"] = (cpu_ms(pid) - server0) / n if pid else float("nan")
+        results.append((c, result))
     return results
 
 
@@ -451,7 +453,11 @@ def main() -> None:
     for label, extra in configs:
         with start_server(model, "--log-level", "warning", *extra) as server:
             proc, url = server.process, server.url
-            results = run_levels(url, files, args.levels, args.requests, proc.pid, args.client, args.honour_retry_after)
+            levels = list(args.levels)
+            overload = 8 in levels and max(levels) > 8
+            if overload:  # c=8 again at the end: the host's speed drifts over a run, so compare with both
+                levels.append(8)
+            results = run_levels(url, files, levels, args.requests, proc.pid, args.client, args.honour_retry_after)
             print(f"\n{label}: {' '.join(extra) or 'defaults'}")
             header = ("conc", "n", "err", "503", "p50 ms", "p95 ms", "p99 ms", "goodput", "p50/onnx")
             header += ("server", "client", "steal", "RSS MB")
@@ -460,7 +466,7 @@ def main() -> None:
                 " ".join(f"{h:>{w}}" for h, w in zip(header, widths, strict=True))
                 + "  (goodput: 200s a second; latency of the 200s; CPU ms per answered frame; peak RSS)"
             )
-            for c, r in results.items():
+            for c, r in results:
                 print(
                     f"{c:>5} {r['n']:>6} {r['errors']:>4} {r['refused'] / r['n']:>6.0%} {r['p50']:>8.2f} "
                     f"{r['p95']:>8.2f} {r['p99']:>8.2f} {r['fps']:>8.1f} {r['p50'] / onnx_ms:>9.1f} "
@@ -471,6 +477,14 @@ def main() -> None:
                 if r["refused"] != r["refused_with_retry_after"]:
                     print(f"      {r['refused'] - r['refused_with_retry_after']} refusals without Retry-After")
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
+            if overload:
+                base = [r["fps"] for c, r in results if c == 8]
+                reference = float(np.mean(base))
+                shares = ", ".join(f"c={c} {r['fps'] / reference:.0%}" for c, r in results if c > 8)
+                print(
+                    f"goodput against c=8 ({reference:.1f} frames/s: the mean of the runs before and after, "
+                    f"{' and '.join(f'{b:.1f}' for b in base)}): {shares}"
+                )
             if args.duration and label == "batching on":
                 samples: list[float] = []
                 tick = functools.partial(_sample_rss, samples, proc.pid)

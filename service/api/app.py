@@ -142,6 +142,7 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
         AdmissionMiddleware,
         admission=state.admission,
         max_body_bytes=settings.max_body_bytes,
+        max_hold_s=settings.max_hold_s,
         on_hold=state.metrics.observe_held_refusal,
     )
     install_error_handlers(app)

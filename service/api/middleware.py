@@ -135,23 +135,28 @@ class AdmissionMiddleware:
     metrics, docs) are never queued.
 
     ``Retry-After`` is held to per connection: a request refused on a connection before the turn its last
-    refusal gave has its 503 sent at that turn, or ``MAX_HOLD_S`` later at most (an asyncio sleep, no CPU
+    refusal gave has its 503 sent at that turn, or ``max_hold_s`` later at most (an asyncio sleep, no CPU
     meanwhile), its ``Retry-After`` counting from then, and is counted in ``part_refusals_held_total``. A
     client that resends at once is so refused about once a turn instead of hundreds of times a second, which
     would spend the CPU the answers need; clients that honour ``Retry-After`` are never held. A request the
-    service can take is admitted whenever it arrives."""
+    service can take is admitted whenever it arrives. Behind a proxy whose upstream connections carry many
+    clients' requests, a hold would delay other clients' refusals: ``max_hold_s`` 0 turns it off."""
 
     #: Connections remembered before the ones whose turn has passed are forgotten.
     PRUNE_AT = 1024
-    #: The longest a refusal is held (seconds): so long a client waits for its "busy" at most.
-    MAX_HOLD_S = 5.0
 
     def __init__(
-        self, app: ASGIApp, admission: Admission, max_body_bytes: int, on_hold: Callable[[], None] | None = None
+        self,
+        app: ASGIApp,
+        admission: Admission,
+        max_body_bytes: int,
+        max_hold_s: float = 5.0,
+        on_hold: Callable[[], None] | None = None,
     ):
         self.app = app
         self.admission = admission
         self.max_body_bytes = max_body_bytes
+        self.max_hold_s = max_hold_s
         self.on_hold = on_hold
         self._turns: dict[tuple, float] = {}  # connection (client host, port) -> perf_counter time of its turn
 
@@ -170,11 +175,11 @@ class AdmissionMiddleware:
     async def _hold_early_retry(self, scope: Scope, exc: OverloadedError) -> None:
         """Sleep until the connection's last turn when this refusal came before it; record the new turn."""
         client = scope.get("client")
-        if client is None:
+        if client is None or self.max_hold_s <= 0:
             return
         key, now = tuple(client), time.perf_counter()
         turn = now + exc.retry_after_s
-        held_s = min(self._turns.get(key, now) - now, exc.retry_after_s, self.MAX_HOLD_S)
+        held_s = min(self._turns.get(key, now) - now, exc.retry_after_s, self.max_hold_s)
         if len(self._turns) >= self.PRUNE_AT:
             self._turns = {k: t for k, t in self._turns.items() if t > now}
         self._turns[key] = turn

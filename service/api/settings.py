@@ -66,6 +66,13 @@ class Settings(BaseModel):
         le=3_600_000,
         description="Longest wait of a perceive request for a place, milliseconds; longer: 503 and Retry-After.",
     )
+    max_hold_s: float = Field(
+        default=5.0,
+        ge=0,
+        le=60,
+        description="Longest a 503 is held for a client that resent on the same connection before its Retry-After, "
+        "seconds (0: never; e.g. behind a proxy whose connections carry many clients' requests).",
+    )
     threads: int = Field(default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core).")
     preprocess_threads: int = Field(
         default=0, ge=0, le=256, description="Threads decoding and preprocessing frames (0 = one per core)."
