@@ -24,6 +24,7 @@ OTHER_VALUES = {
     "max_in_flight": "3",
     "max_queue": "5",
     "request_timeout_ms": "250.0",
+    "max_hold_s": "0.5",
     "threads": "1",
     "preprocess_threads": "4",
     "log_level": "warning",
