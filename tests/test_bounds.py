@@ -221,12 +221,12 @@ async def test_with_max_hold_0_an_early_resend_is_refused_at_once(tiny_model_pat
     settings = Settings(model=tiny_model_path, max_in_flight=1, max_queue=0, max_hold_s=0)
     app = create_app(settings, model=PartModel(tiny_model_path, intra_op_threads=1))
     files = multipart(encode_frame(synthetic_frame(64, 64)))
-    async with app.state.service.admission.admit():
-        async with httpx.AsyncClient(transport=httpx.ASGITransport(app=app), base_url="http://test") as client:
-            first = await client.post("/v1/perceive", **files)
-            t0 = time.perf_counter()
-            again = await client.post("/v1/perceive", **files)
-            assert time.perf_counter() - t0 < 0.5 < int(first.headers["retry-after-ms"]) / 1000
+    transport = httpx.ASGITransport(app=app)
+    async with app.state.service.admission.admit(), httpx.AsyncClient(transport=transport, base_url="http://test") as c:
+        first = await c.post("/v1/perceive", **files)
+        t0 = time.perf_counter()
+        again = await c.post("/v1/perceive", **files)
+        assert time.perf_counter() - t0 < 0.5 < int(first.headers["retry-after-ms"]) / 1000
     assert first.status_code == again.status_code == 503
 
 
