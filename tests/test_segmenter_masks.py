@@ -205,3 +205,21 @@ def test_cli_flag_stores_the_segmenter_parameters(tmp_path):
     assert SegmenterParams.from_dict(manifest["settings"]["segmenter_masks"]) == SegmenterParams()
     refused = CliRunner().invoke(app, ["generate", "--out", str(tmp_path / "c"), "--coseg", "x", "--segmenter-masks"])
     assert refused.exit_code == 2
+
+
+def test_cli_segmenter_params_change_the_stored_parameters_and_bad_ones_are_refused(tmp_path):
+    from training.cli import app
+
+    out = tmp_path / "cli"
+    args = ["generate", "--out", str(out), "--scenes", "0", "--test-scenes", "1", "--classes", "vase"]
+    args += ["--workers", "1", "--no-progress", "--segmenter-masks"]
+    result = CliRunner().invoke(app, [*args, "--segmenter-params", '{"concavity_tolerance_deg": 4.0}'])
+    assert result.exit_code == 0, result.output
+    stored = SegmenterParams.from_dict(json.loads((out / "manifest.json").read_text())["settings"]["segmenter_masks"])
+    assert stored == SegmenterParams(concavity_tolerance_deg=4.0)
+    for bad in ('{"no_such_parameter": 1}', '{"patch_px": -1}', "[4]", "not json"):
+        refused = CliRunner().invoke(app, [*args[:-1], "--out", str(tmp_path / "x"), "--segmenter-masks",
+                                           "--segmenter-params", bad])  # fmt: skip
+        assert refused.exit_code == 2 and "--segmenter-params" in refused.output, (bad, refused.output)
+    without = CliRunner().invoke(app, [*args[:-1], "--segmenter-params", "{}"])
+    assert without.exit_code == 2 and "--segmenter-masks" in without.output

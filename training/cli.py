@@ -83,6 +83,12 @@ def generate(
     segmenter_masks: bool = typer.Option(
         False, "--segmenter-masks", help="Also add rows segmented by the service's bottom-up segmenter (shards only)."
     ),
+    segmenter_params: str | None = typer.Option(
+        None,
+        "--segmenter-params",
+        help="With --segmenter-masks: JSON of SegmenterParams fields that differ from the defaults, e.g. "
+        "'{\"concavity_tolerance_deg\": 4.0}' (the trained model carries them and serves with them).",
+    ),
     coseg: Path | None = typer.Option(None, "--coseg", help="Render COSEG shapes (DIR/shapes, DIR/gt) as frames."),
     class_name: str = typer.Option("chair", "--class", help="Class of the COSEG shapes."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show a progress bar."),
@@ -131,6 +137,17 @@ def generate(
         _fail(f"--room-preset must be one of {', '.join(PRESETS)}, got {room_preset!r}", code=2)
     if room_preset != "default" and scenes_kind != "room":
         _fail("--room-preset is for --scenes-kind room", code=2)
+    if segmenter_params is not None and not segmenter_masks:
+        _fail("--segmenter-params is for --segmenter-masks", code=2)
+    masks_params = None
+    if segmenter_masks:
+        try:
+            changes = json.loads(segmenter_params) if segmenter_params else {}
+            if not isinstance(changes, dict):
+                raise ValueError("it must be a JSON object")
+            masks_params = SegmenterParams.from_dict(changes)
+        except (ValueError, TypeError) as exc:
+            _fail(f"--segmenter-params: {exc}", code=2)
     counts = data_engine.default_counts(scenes)
     if test_scenes is not None:
         counts["test"] = test_scenes
@@ -144,7 +161,7 @@ def generate(
         segmenter=segmenter,
         scenes_kind=scenes_kind,
         room=PRESETS[room_preset],
-        segmenter_masks=SegmenterParams() if segmenter_masks else None,
+        segmenter_masks=masks_params,
         appearance=AppearanceConfig(enabled=appearance),
     )
     if engine == "ray":
