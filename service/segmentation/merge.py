@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from service.segmentation.graph import relabel
-from service.segmentation.objects import _groups, _neighbour_pairs, _plane_axes
+from service.segmentation.objects import _closest_distance, _groups, _neighbour_pairs, _plane_axes
 from service.segmentation.patches import PatchGrid
 from service.segmentation.planes import Plane
 
@@ -169,7 +169,7 @@ def pair_features(grid: PatchGrid, labels: np.ndarray, count: int, ground: Plane
     spans = zip(first, bounds[1:], strict=True)
     sample = [p[np.linspace(i, j - 1, min(j - i, GAP_POINTS)).astype(np.int64)] for i, j in spans]
     a, b = slot[ids[:, 0]], slot[ids[:, 1]]
-    gap = np.sqrt(np.maximum([_closest_squared(sample[i], sample[j]) for i, j in zip(a, b, strict=True)], 0.0))
+    gap = np.array([_closest_distance(sample[i], sample[j]) for i, j in zip(a, b, strict=True)])
     overlap = np.minimum(hi[a] + FOOTPRINT_MARGIN_M, hi[b]) - np.maximum(lo[a] - FOOTPRINT_MARGIN_M, lo[b])
     inside = np.prod(np.clip(overlap, 0, None), axis=1) / np.maximum(np.prod(hi[b] - lo[b], axis=1), 1e-4)
     shared_columns = np.clip(np.minimum(col1[a], col1[b]) - np.maximum(col0[a], col0[b]) + 1, 0, None)
@@ -192,11 +192,6 @@ def pair_features(grid: PatchGrid, labels: np.ndarray, count: int, ground: Plane
         axis=1,
     )
     return ids, x
-
-
-def _closest_squared(p: np.ndarray, q: np.ndarray) -> float:
-    """Smallest squared distance between the rows of ``p`` (N, 3) and ``q`` (M, 3)."""
-    return float(((p * p).sum(axis=1)[:, None] + (q * q).sum(axis=1)[None, :] - 2.0 * p @ q.T).min())
 
 
 def merge_objects(

@@ -410,7 +410,7 @@ def _join_floating(
 
 
 def _closest_distance(a: np.ndarray, b: np.ndarray) -> float:
-    """Smallest distance between points ``a`` (N, 3) and ``b`` (M, 3) (float64, metres), from the expansion
+    """Smallest distance between points ``a`` (N, 3) and ``b`` (M, 3) (metres), from the expansion
     ``|p - q|^2 = |p|^2 + |q|^2 - 2 p.q`` (one matrix product, not an (N, M, 3) array)."""
     squared = (a * a).sum(axis=1)[:, None] + (b * b).sum(axis=1)[None, :] - 2.0 * (a @ b.T)
     return float(np.sqrt(max(float(squared.min()), 0.0)))

@@ -61,10 +61,9 @@ def split_parts(
 ) -> tuple[np.ndarray, list[list[int]]]:
     """Part (segment) id per patch, (R, C) int32 (0 = none), and each object's segment ids.
 
-    Segment ids run 1..N object by object; at most ``max_parts_per_object`` in an object (pieces that no border
-    joins to the rest, e.g. of an object the merge made of separate regions, beyond that share the segment of
-    its smallest kept piece) and ``max_segments`` in all: beyond that the parts of the smallest objects are
-    merged into one segment each, and the smallest objects dropped if still too many.
+    Segment ids run 1..N object by object; at most ``max_parts_per_object`` in an object (``_merge_small``) and
+    ``max_segments`` in all: beyond that the parts of the smallest objects are merged into one segment each, and
+    the smallest objects dropped if still too many.
     """
     out = np.zeros(objects.shape, dtype=np.int32)
     rows, cols = np.flatnonzero(objects.any(axis=1)), np.flatnonzero(objects.any(axis=0))
@@ -92,7 +91,6 @@ def split_parts(
     root = _merge_small(sizes, owner, borders, thin, params)
     pieces = root[pieces]
 
-    sizes_after = np.bincount(pieces.ravel(), weights=counts.ravel(), minlength=len(root))
     object_pixels = np.bincount(objects.ravel(), weights=counts.ravel(), minlength=n_objects + 1)
     parts_of = {k: [] for k in range(1, n_objects + 1)}
     for piece in np.flatnonzero(root == np.arange(len(root)))[1:]:
@@ -106,11 +104,6 @@ def split_parts(
         pieces_here = sorted(parts_of[obj])
         if not pieces_here or budget == 0:
             continue
-        cap = params.max_parts_per_object
-        if len(pieces_here) > cap:  # pieces with no border to merge across: the smallest share one segment
-            by_size = sorted(pieces_here, key=lambda k: (-sizes_after[k], k))
-            root[by_size[cap:]] = by_size[cap - 1]
-            pieces_here = sorted(by_size[:cap])
         later = len(order) - rank - 1
         if len(pieces_here) > budget - min(later, budget - 1):  # leave one segment for each later object
             mapping[pieces_here] = next_id
@@ -121,7 +114,7 @@ def split_parts(
         next_id += len(ids)
         budget -= len(ids)
         objects_out.append(ids)
-    out[r0:r1, c0:c1] = mapping[root[pieces]]
+    out[r0:r1, c0:c1] = mapping[pieces]
     return out, objects_out
 
 
@@ -129,7 +122,9 @@ def _merge_small(
     sizes: np.ndarray, owner: np.ndarray, borders: dict, thin: np.ndarray, params: SegmenterParams
 ) -> np.ndarray:
     """Root piece of every piece after merging the small and ``thin`` ones and those over the per-object cap.
-    Smallest first; a piece that grew by a merge is no longer thin."""
+    Smallest first; a piece that grew by a merge is no longer thin. Pieces that share no border with the rest of
+    their object (an object the merge made of separate regions) and are beyond the cap after that join the
+    smallest piece kept."""
     n = len(sizes)
     parent = np.arange(n)
     size = sizes.astype(np.float64).copy()
@@ -163,6 +158,10 @@ def _merge_small(
         adjacency[target].pop(k, None)
         adjacency[k] = {}
         heapq.heappush(heap, (size[target], target))
+    cap = params.max_parts_per_object
+    for obj in np.flatnonzero(count > cap):  # still over the cap: pieces without a border to merge across
+        kept = sorted((k for k in range(1, n) if parent[k] == k and owner[k] == obj), key=lambda k: (-size[k], k))
+        parent[kept[cap:]] = kept[cap - 1]
     # Resolve chains to roots.
     while True:
         grand = parent[parent]
