@@ -1,7 +1,7 @@
 """Fit the segmenter's learned merge (``service.segmentation.merge``) on frames with per-pixel object truth.
 
 Every frame of the given folders (``part-train generate --frames``: ``NAME.instances.png`` object ids) is
-segmented up to the objects (the rules of ``service.segmentation.objects``, with ``params``); each pair of
+segmented up to the objects of the rules (``service.segmentation.rule_objects``, with ``params``); each pair of
 neighbouring objects gets :func:`service.segmentation.merge.pair_features` and the label "one object": both
 objects' majority truth id (over their patches' centre pixels) is the same object, holding more than half of
 each. A scikit-learn ``GradientBoostingClassifier`` (log-loss, shallow trees) is fitted on them and exported as
@@ -21,11 +21,8 @@ import numpy as np
 from service.camera import depth_to_metres
 from service.frame_folders import list_frames, load_options
 from service.options import parse_options
-from service.segmentation import SegmenterParams, _check_depth
+from service.segmentation import SegmenterParams, _check_depth, rule_objects
 from service.segmentation.merge import FEATURES, MergeTrees, pair_features
-from service.segmentation.objects import find_objects
-from service.segmentation.patches import build_patches
-from service.segmentation.planes import find_planes
 from service.segmentation.scoring import overlap_by_id
 
 
@@ -37,9 +34,7 @@ def frame_pairs(files, params: SegmenterParams) -> tuple[np.ndarray, np.ndarray]
     options = parse_options({k: v for k, v in load_options(files).items() if k != "objects"})
     depth = cv2.imread(str(files.depth), cv2.IMREAD_UNCHANGED)
     z = _check_depth(depth_to_metres(depth, options.depth_scale), params)
-    grid = build_patches(z, options.intrinsics(), params)
-    planes, plane_label, outline = find_planes(grid, params)
-    count, labels = find_objects(grid, plane_label, planes, outline, params)
+    grid, planes, count, labels = rule_objects(z, options.intrinsics(), params)
     if count < 2 or not planes:
         return None
     pairs, x = pair_features(grid, labels, count, planes[0])

@@ -17,6 +17,7 @@ Camera frame (OpenCV): x right, y down, z forward; metres. Pixels (u, v) = (colu
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -83,12 +84,7 @@ def segment_frame(
         timings[name] = (now - clock[0]) * 1000.0
         clock[0] = now
 
-    grid = build_patches(z, intrinsics, params)
-    lap("patches")
-    planes, plane_label, outline = find_planes(grid, params)
-    lap("planes")
-    n_objects, objects = find_objects(grid, plane_label, planes, outline, params)
-    lap("objects")
+    grid, planes, n_objects, objects = rule_objects(z, intrinsics, params, lap)
     trees = default_trees() if merge is None else merge
     n_objects, objects = merge_objects(grid, objects, n_objects, planes, trees, params.merge_min_probability)
     lap("merge")
@@ -100,6 +96,20 @@ def segment_frame(
     lap("pixels")
     timings["total"] = (time.perf_counter() - start) * 1000.0
     return Segmentation(segments, object_ids, planes, timings)
+
+
+def rule_objects(
+    z: np.ndarray, intrinsics: Intrinsics, params: SegmenterParams, lap: Callable[[str], None] = lambda stage: None
+) -> tuple[PatchGrid, list[Plane], int, np.ndarray]:
+    """The stages before the learned merge: the patch grid of ``z`` (checked depth in metres, see ``_check_depth``),
+    the support planes and the objects of the rules, (R, C) ids 1..count; ``lap(stage)`` after each stage."""
+    grid = build_patches(z, intrinsics, params)
+    lap("patches")
+    planes, plane_label, outline = find_planes(grid, params)
+    lap("planes")
+    count, objects = find_objects(grid, plane_label, planes, outline, params)
+    lap("objects")
+    return grid, planes, count, objects
 
 
 def _frame_error(field_name: str, message: str):
