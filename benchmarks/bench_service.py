@@ -262,8 +262,8 @@ async def load(
     with the server's ``pid``, ``peak_rss`` is its largest RSS (MB) during the level. ``honour_retry_after``: a
     refused worker waits ``Retry-After-Ms`` (else ``Retry-After``) before its next request, as the project's
     clients do (otherwise it sends again at once, the worst case)."""
-    latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "errors": 0, "max_retry_ms": 0}
-    failures: collections.Counter[str] = collections.Counter()  # errors by exception type
+    latencies, counts = [], {"sent": 0, "ok": 0, "refused": 0, "retry_after": 0, "max_retry_ms": 0}
+    failures: collections.Counter[str] = collections.Counter()  # errors by exception type or unexpected status
     peak = [0.0]
     payload, prebuilt = _payload(files), raw_request(url, files)
     limits = httpx.Limits(max_connections=concurrency, max_keepalive_connections=concurrency)
@@ -298,8 +298,8 @@ async def load(
                         await asyncio.sleep(float(headers["retry-after-ms"]) / 1000)
                     elif honour_retry_after and "retry-after" in headers:
                         await asyncio.sleep(float(headers["retry-after"]))
-                else:
-                    counts["errors"] += 1
+                elif status is not None:
+                    failures[f"status {status}"] += 1
             await connection.close()
 
         async def ticker():
@@ -320,7 +320,7 @@ async def load(
     return {
         "n": counts["sent"],
         "ok": counts["ok"],
-        "errors": counts["errors"],
+        "errors": sum(failures.values()),
         "failures": dict(failures),
         "max_retry_after_ms": counts["max_retry_ms"],
         "refused": counts["refused"],
@@ -474,6 +474,8 @@ def main() -> None:
                 )
                 if r["failures"]:
                     print(f"      errors: {', '.join(f'{n} {name}' for name, n in r['failures'].items())}")
+                if r["refused"]:
+                    print(f"      longest Retry-After: {r['max_retry_after_ms']} ms")
                 if r["refused"] != r["refused_with_retry_after"]:
                     print(f"      {r['refused'] - r['refused_with_retry_after']} refusals without Retry-After")
             print(f"server peak RSS: {rss_mb(proc.pid, 'VmHWM'):.0f} MB, now {rss_mb(proc.pid):.0f} MB")
@@ -482,7 +484,7 @@ def main() -> None:
                 reference = float(np.mean(base))
                 shares = ", ".join(f"c={c} {r['fps'] / reference:.0%}" for c, r in results if c > 8)
                 print(
-                    f"goodput against c=8 ({reference:.1f} frames/s: the mean of the runs before and after, "
+                    f"goodput against c=8 ({reference:.1f} frames/s: the mean of the c=8 runs, "
                     f"{' and '.join(f'{b:.1f}' for b in base)}): {shares}"
                 )
             if args.duration and label == "batching on":
