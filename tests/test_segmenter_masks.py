@@ -17,12 +17,10 @@ from service.camera import Intrinsics, depth_to_metres
 from service.crops import crop_object
 from service.labels import CLASS_INDEX, CLASSES, UNKNOWN
 from service.segmentation import SegmenterParams, segment_frame
-from tests.test_rooms import SINGLE_HASHES
+from tests.test_rooms import SINGLE, SINGLE_HASHES  # the single-object settings and data it pins
 from training import data_engine
 from training.segmenter_masks import MASK_FROM_SEGMENTER, MASK_FROM_TRUTH, UNKNOWN_PART, segmenter_objects
 
-#: The settings (and shard hash) tests/test_rooms.py pins from before room scenes existed.
-SINGLE = data_engine.Settings(seed=3, counts={"train": 4, "val": 1, "test": 1}, classes=("chair", "vase"), shard_size=3)
 SINGLE_ON = dataclasses.replace(SINGLE, segmenter_masks=SegmenterParams())
 ROOM_ON = data_engine.Settings(
     seed=2,
