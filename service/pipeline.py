@@ -332,6 +332,7 @@ class Perceiver:
         t_start = time.perf_counter()
         timings: dict[str, float] = {}
         unknown_below = 0.0
+        segmented, z = frame.segments is None, None
         if isinstance(frame, EncodedFrame):
             options = frame.options
             objects = options.objects if objects is None else objects
@@ -340,21 +341,10 @@ class Perceiver:
             unknown_below = options.unknown_below
             if unknown_below > 0 and not self.meta.knows_unknown:
                 raise FieldError("options.unknown_below", "needs a model that knows `unknown`; this one has 8 classes")
-            limit = self.limits.max_pixels
-            t0 = time.perf_counter()
-            decodes = [_Run(decode_intensity, (frame.rgb, limit)), _Run(decode_depth, (frame.depth, limit))]
-            if frame.segments is not None:
-                decodes.append(_Run(decode_segments, (frame.segments, limit)))
-            compressed = any(not data.startswith(NPY_SIGNATURE) for data in (frame.rgb, frame.depth))
-            intensity, depth, *segments = yield _RunAll(tuple(decodes), side_by_side=compressed)
-            timings["decode"] = (time.perf_counter() - t0) * 1000
-            frame = Frame(
-                intensity, depth, segments[0] if segments else None, options.intrinsics(), options.depth_scale
-            )
+            frame, objects, z = yield from self._decode(frame, objects, timings)
         top_k = 3 if top_k is None else top_k
 
-        segmented, z = frame.segments is None, None
-        if segmented:
+        if frame.segments is None:
             t0 = time.perf_counter()
             frame, objects, z = yield _Run(self.segment, (frame,))
             timings["segment"] = (time.perf_counter() - t0) * 1000
@@ -396,7 +386,41 @@ class Perceiver:
     def _no_outputs(self) -> Outputs:
         return {h: np.zeros((0, self.meta.output_width(h)), np.float32) for h in self.meta.heads}
 
+    def _decode(self, frame: EncodedFrame, objects, timings: dict[str, float]) -> _Stages:
+        """The stage that decodes an encoded frame: (the :class:`Frame`, its objects, its depth in metres or None).
+        A frame sent without a mask is segmented from its depth image alone, beside the colour image's decode
+        (``timings["decode"]``: until both images are decoded; ``timings["segment"]``)."""
+        limit, options = self.limits.max_pixels, frame.options
+        compressed = any(not data.startswith(NPY_SIGNATURE) for data in (frame.rgb, frame.depth))
+        t0 = time.perf_counter()
+        if frame.segments is None:
+            segment = (frame.depth, limit, options.intrinsics(), options.depth_scale)
+            runs = (_Run(_decoded_at, (decode_intensity, frame.rgb, limit)), _Run(self._decode_segment, segment))
+            (intensity, rgb_at), (segmented, depth_at, segment_ms) = yield _RunAll(runs, side_by_side=compressed)
+            timings.update(decode=(max(rgb_at, depth_at) - t0) * 1000, segment=segment_ms)
+            found, objects, z = segmented
+            return replace(found, intensity=intensity), objects, z
+        decodes = (
+            _Run(decode_intensity, (frame.rgb, limit)),
+            _Run(decode_depth, (frame.depth, limit)),
+            _Run(decode_segments, (frame.segments, limit)),
+        )
+        intensity, depth, segments = yield _RunAll(decodes, side_by_side=compressed)
+        timings["decode"] = (time.perf_counter() - t0) * 1000
+        return Frame(intensity, depth, segments, options.intrinsics(), options.depth_scale), objects, None
+
     # -- segment (frames sent without a mask) ----------------------------------------------------
+
+    def _decode_segment(
+        self, data: bytes, max_pixels: int, intrinsics: Intrinsics, depth_scale: float
+    ) -> tuple[tuple[Frame, list[list[int]], np.ndarray], float, float]:
+        """Decode a depth image and :meth:`segment` it: (the frame (intensity still empty), its objects, its depth
+        in metres), the ``perf_counter`` time the decode ended (seconds), and the segmentation's milliseconds."""
+        depth = decode_depth(data, max_pixels)
+        decoded_at = time.perf_counter()
+        empty = np.zeros((0, 0), np.uint8)
+        found = self.segment(Frame(empty, depth, None, intrinsics, depth_scale))
+        return found, decoded_at, (time.perf_counter() - decoded_at) * 1000
 
     def segment(self, frame: Frame) -> tuple[Frame, list[list[int]], np.ndarray]:
         """The frame with the segments the bottom-up segmenter finds (with the model's segmenter parameters),
@@ -600,6 +624,11 @@ class Perceiver:
         degrees, best, probability = fuse_rotation(values, weights, mode)
         width = float(self.meta.rotation["bin_width_degrees"]) if mode == "binned" else None
         return RotationResult(degrees=degrees, bin=best, bin_width_degrees=width, probability=probability)
+
+
+def _decoded_at(decode: Callable[..., np.ndarray], *args: Any) -> tuple[np.ndarray, float]:
+    """``decode(*args)`` and the ``perf_counter`` time it ended (seconds)."""
+    return decode(*args), time.perf_counter()
 
 
 #: Most points whose median is an object's centroid (of larger objects, that many evenly spaced in pixel order).

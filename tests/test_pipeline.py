@@ -46,8 +46,8 @@ def _npy(image: np.ndarray) -> bytes:
 @pytest.mark.parametrize("encoding", ["npy", "png", "png-mask-free"])
 def test_async_driver_offloads_each_stretch_once(perceiver, encoding):
     """perceive_async hands the CPU steps up to each model call to one offloaded call (not one per step), and
-    the PNG work side by side (a call each: the decodes, the segmentation's encode beside the first crops); its
-    answer is perceive's."""
+    the PNG work side by side (a call each: the decodes, the segmentation beside the colour decode, the
+    segmentation's encode beside the first crops); its answer and its stages' timings are perceive's."""
     frame, _ = load_sample_frame(SAMPLE_NAMES[0])
     images = (frame.intensity, frame.depth, frame.segments.astype(np.uint16))
     encode = _npy if encoding == "npy" else (lambda image: cv2.imencode(".png", image)[1].tobytes())
@@ -69,14 +69,16 @@ def test_async_driver_offloads_each_stretch_once(perceiver, encoding):
         "npy": ["_advance", "_advance"],  # the loads, preprocessing and crops; after the model call, the rest
         "png": ["_advance", "decode_intensity", "decode_depth", "decode_segments", "_advance", "_advance"],
         "png-mask-free": [
-            *("_advance", "decode_intensity", "decode_depth"),
-            *("_advance", "next", "from_array"),  # segmentation and planning; the first crops beside the encode
+            *("_advance", "_decoded_at", "_decode_segment"),  # the depth decoded and segmented beside the colour
+            *("_advance", "next", "from_array"),  # planning; the first crops beside the segmentation's encode
             *("_advance", "_advance"),
         ],
     }
     assert offloaded == expected_calls[encoding]
     expected = perceiver.perceive(encoded)
     assert [o.model_dump() for o in answer.objects] == [o.model_dump() for o in expected.objects]
+    assert set(answer.timings_ms) == set(expected.timings_ms)
+    assert ("segment" in answer.timings_ms) == (encoding == "png-mask-free")
 
 
 def test_centroid_of_a_large_object_is_the_median_of_its_points(perceiver):
