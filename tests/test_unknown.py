@@ -196,7 +196,15 @@ def test_room_evaluation_scores_unknown(datasets, open_model, closed_model, tmp_
         == (results["objects"])
     )
     assert results["rotation"]["parts"]["count"] == room_figures["parts_known"]
-    assert "## Room scenes" in (tmp_path / "report.md").read_text()
+    # the fused rotation's AUC by visible fraction: its bins, weighted by their objects of the 8 classes, give the
+    # AUC of all of them
+    fused = results["rotation"]["objects"]
+    bins = [b for b in room_figures["vote_by_visible_fraction"] if b["rotation_auc"] is not None]
+    assert bins and sum(b["objects_known"] for b in bins) == fused["count"] == room_figures["objects_known"]
+    weighted = sum(b["objects_known"] * b["rotation_auc"] for b in bins) / fused["count"]
+    assert weighted == pytest.approx(fused["auc"], abs=1e-9)
+    report = (tmp_path / "report.md").read_text()
+    assert "## Room scenes" in report and "| rotation AUC |" in report
     assert (tmp_path / "confusion_object_class_vote.png").is_file()
     closed = evaluate_split(closed_model, room, "test", threads=1, symmetry=False)  # never answers unknown
     assert closed["room"]["unknown_answered_unknown"] in (0.0, None)

@@ -174,12 +174,13 @@ def room_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, objects: dict
         visible, cut = ds.visible_fraction[first], ds.cut[first]
         edges = np.asarray(VISIBLE_BINS)
         which = np.clip(np.searchsorted(edges, visible, side="right") - 1, 0, len(edges) - 2)
+        error = angular_error(objects["fused"], ds.targets["rotation"][first]) if "fused" in objects else None
         results["vote_by_visible_fraction"] = [
-            {"from": float(edges[b]), "to": float(edges[b + 1])} | _vote_shares(right, which == b, known)
+            {"from": float(edges[b]), "to": float(edges[b + 1])} | _vote_shares(right, which == b, known, error)
             for b in range(len(edges) - 1)
         ]
         results["vote_by_cut"] = {
-            name: _vote_shares(right, sel, known) for name, sel in (("cut", cut), ("not_cut", ~cut))
+            name: _vote_shares(right, sel, known, error) for name, sel in (("cut", cut), ("not_cut", ~cut))
         }
     if "full_part" in outputs:
         parts_known = ds.targets["object_class"] != UNKNOWN_CLASS
@@ -193,13 +194,20 @@ def _share(right: np.ndarray) -> float | None:
     return float(right.mean()) if right.size else None
 
 
-def _vote_shares(right: np.ndarray, selected: np.ndarray, known: np.ndarray) -> dict:
-    """Objects selected, and the share voted right among those of the 8 classes and among the unknown ones."""
-    return {
+def _vote_shares(right: np.ndarray, selected: np.ndarray, known: np.ndarray, error: np.ndarray | None) -> dict:
+    """Objects selected (and of them of the 8 classes), the share voted right among those of the 8 classes and
+    among the unknown ones, and (with ``error``, the fused rotations' errors in degrees) the rotation AUC of
+    those of the 8 classes."""
+    shares = {
         "objects": int(selected.sum()),
+        "objects_known": int((selected & known).sum()),
         "known": _share(right[selected & known]),
         "unknown": _share(right[selected & ~known]),
     }
+    if error is not None:
+        errors = error[selected & known]
+        shares["rotation_auc"] = float(1 - errors.mean() / 180) if errors.size else None
+    return shares
 
 
 def _objects(outputs: dict[str, np.ndarray], ds: PartsDataset, mode: str, known: Taxonomy) -> dict[str, np.ndarray]:
@@ -446,17 +454,19 @@ def _room_lines(room: dict) -> list[str]:
     if "vote_by_visible_fraction" in room:
         lines += [
             "",
-            "Voted class by visible fraction (share of the object in view) and by border cut:",
+            "Voted class and fused rotation by visible fraction (share of the object in view) and by border cut"
+            " (rotation AUC of the objects of the 8 classes, as the rotation table's `objects (fused)` row):",
             "",
-            "| objects | n | 8 classes right | unknown answered `unknown` |",
-            "|---|---:|---:|---:|",
+            "| objects | n | 8 classes right | unknown answered `unknown` | rotation AUC |",
+            "|---|---:|---:|---:|---:|",
             *(
                 f"| visible {b['from']:.2f}-{b['to']:.2f} | {b['objects']} | {_pct(b['known'])} "
-                f"| {_pct(b['unknown'])} |"
+                f"| {_pct(b['unknown'])} | {_pct(b.get('rotation_auc'))} |"
                 for b in room["vote_by_visible_fraction"]
             ),
             *(
-                f"| {name.replace('_', ' ')} | {v['objects']} | {_pct(v['known'])} | {_pct(v['unknown'])} |"
+                f"| {name.replace('_', ' ')} | {v['objects']} | {_pct(v['known'])} | {_pct(v['unknown'])} "
+                f"| {_pct(v.get('rotation_auc'))} |"
                 for name, v in room["vote_by_cut"].items()
             ),
         ]
