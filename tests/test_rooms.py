@@ -237,8 +237,9 @@ SINGLE = data_engine.Settings(seed=3, counts={"train": 4, "val": 1, "test": 1}, 
 #: it). Until 2026-12-21 the same code and packages gave e4b05de0... on one host and 4d9b2cc8... on another; the one
 #: place found where rounding decided the bytes: a tube round a flat ring (a stool's foot ring) took its cross-section
 #: frame at a corner from a vector of rounding noise. The frame now turns with the path there
-#: (training.shapes.primitives.tube).
-SINGLE_HASHES = {"8b5d5f57114de701935b61a420160adc1842c2ceac2ccdf530dd80e3ce288241"}
+#: (training.shapes.primitives.tube), which gave 8b5d5f57... On 2026-12-22 the chair style ``lounge`` was added: a
+#: new style deals the chair catalogue anew (training.shapes.catalogue), so chairs, and these bytes, changed.
+SINGLE_HASHES = {"22a25bd8db509bd3aec4d8b8e41a65548e538a10bb0eafbf0ba51b9b49e8bb81"}
 
 
 def test_single_object_data_is_unchanged(tmp_path):

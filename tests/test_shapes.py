@@ -133,6 +133,25 @@ def test_chair_labels_match_geometry():
     assert backs >= N_BUILT // 2
 
 
+def test_lounge_chair_is_one_reclined_shell_on_runners():
+    """A lounge chair's seat and back are one shell (they share the cross-section where they meet), the back
+    leans back by at least 12 degrees, the seat is low, and two runners (``leg``) stand on the floor under it."""
+    lounges = [spec for spec in catalogue("chair") if spec.style == "lounge"]
+    assert len(lounges) == 20
+    for spec in lounges[:6]:
+        pm = build(spec)
+        vertices = {p: pm.mesh.vertices[np.unique(pm.mesh.faces[pm.part_mask(p)])] for p in ("seat", "back", "leg")}
+        seat, back = vertices["seat"], vertices["back"]
+        gap = np.sqrt(((seat[:, None] - back[None]) ** 2).sum(-1)).min()
+        assert gap < 1e-9, spec
+        xz = back[:, [0, 2]] - back[:, [0, 2]].mean(0)
+        axis = np.linalg.svd(xz, full_matrices=False)[2][0]  # the back's long direction in the x-z plane
+        lean = np.degrees(np.arctan2(abs(axis[0]), abs(axis[1])))
+        assert lean > 12 and np.sign(axis[0]) == np.sign(axis[1]), spec  # leaning back: up goes to +x
+        assert seat[:, 2].max() < 0.56, spec
+        assert vertices["leg"][:, 2].min() < 0.02 and vertices["leg"][:, 2].max() < seat[:, 2].max(), spec
+
+
 def test_lamp_labels_match_geometry():
     for spec, pm in _built("lamp"):
         stand_low, stand_high = _bounds(pm, "stand")

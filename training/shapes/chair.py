@@ -11,6 +11,8 @@ Styles:
 - ``sled``: cantilever / sled chair; two bent tube runners on the floor carry the seat, with a solid or
   slatted back.
 - ``stool``: no back; round or square seat, 3 or 4 splayed legs, bar stools with a foot ring.
+- ``lounge``: a low, reclined lounge chair; seat and back one continuous curved shell (bent plywood or a
+  cushion) on two bent tube runners, as a sled or as a cantilever that carries the seat from the front.
 """
 
 from __future__ import annotations
@@ -18,9 +20,9 @@ from __future__ import annotations
 import numpy as np
 import trimesh
 
-from .primitives import arc, box, cone, cylinder, ellipsoid, extrude, rot_y, rotated, tube
+from .primitives import arc, box, cone, cylinder, ellipsoid, extrude, loft, rot_y, rotated, tube
 
-STYLES: tuple[str, ...] = ("four_legs", "slatted", "pedestal_star", "sled", "stool")
+STYLES: tuple[str, ...] = ("four_legs", "slatted", "pedestal_star", "sled", "stool", "lounge")
 
 
 def _rounded_rect(depth: float, width: float, radius: float, n: int = 4) -> np.ndarray:
@@ -180,10 +182,62 @@ def _stool(rng) -> list[tuple[str, trimesh.Trimesh]]:
     return parts
 
 
+def _slab(profile: np.ndarray, width: float, thick: float) -> trimesh.Trimesh:
+    """A slab ``thick`` metres through, ``width`` across y, along the (N, 2) x-z polyline ``profile``."""
+    tangent = np.gradient(profile, axis=0)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]]) * (thick / 2)
+    loops = []
+    for (x, z), (nx, nz) in zip(profile, normal, strict=True):
+        a, b = (x + nx, z + nz), (x - nx, z - nz)
+        loops.append(
+            [(a[0], -width / 2, a[1]), (a[0], width / 2, a[1]), (b[0], width / 2, b[1]), (b[0], -width / 2, b[1])]
+        )
+    return loft(np.asarray(loops))
+
+
+def _lounge(rng) -> list[tuple[str, trimesh.Trimesh]]:
+    """Seat and back as one shell: the seat from the front edge back and down, a bend of ``radius``, the back
+    reclined by ``recline`` from the vertical; two runners under it (``leg``)."""
+    depth, width = rng.uniform(0.45, 0.65), rng.uniform(0.48, 0.66)
+    front_z, sag = rng.uniform(0.32, 0.45), rng.uniform(0.0, 0.1)
+    radius, recline = rng.uniform(0.06, 0.2), np.radians(rng.uniform(12, 40))
+    back_length, thick = rng.uniform(0.4, 0.75), rng.uniform(0.02, 0.09)
+    bend_start = np.array([depth / 2 - radius, front_z - sag])
+    seat = np.linspace([-depth / 2, front_z], bend_start, 6)
+    # the bend turns the seat's direction (down by the sag's slope) up into the back's
+    start = np.arctan2(-sag, depth - radius) - np.pi / 2
+    stop = -recline
+    centre = bend_start - radius * np.array([np.cos(start), np.sin(start)])
+    angles = np.linspace(start, stop, 7)
+    bend = centre + radius * np.column_stack([np.cos(angles), np.sin(angles)])
+    rise = np.array([np.sin(recline), np.cos(recline)])
+    back = bend[-1] + np.outer(np.linspace(0, back_length, 6)[1:], rise)
+    if rng.random() < 0.4:  # a front edge rolled down (waterfall)
+        roll = arc((-depth / 2, 0.0, front_z - 0.03), 0.03, np.pi / 2, np.pi * 0.9, 4, "xz")[::-1][:-1, [0, 2]]
+        seat = np.vstack([roll, seat])
+    parts = [("seat", _slab(np.vstack([seat, bend[1:4]]), width, thick))]
+    parts.append(("back", _slab(np.vstack([bend[3:], back]), width * rng.uniform(0.85, 1.0), thick)))
+    seat_bottom = front_z - sag - thick / 2
+    if rng.random() < 0.5:
+        parts += _sled(rng, depth * 0.9, width, seat_bottom)
+    else:  # cantilever: each runner goes from the floor at the back to the front, up, and back under the seat
+        r, y = rng.uniform(0.01, 0.016), width / 2 - rng.uniform(0.0, 0.04)
+        bend_r = rng.uniform(0.04, 0.09)
+        for sy in (-1, 1):
+            front = arc((-depth / 2 + bend_r, sy * y, r + bend_r), bend_r, np.pi * 1.5, np.pi, 5, "xz")
+            up = arc((-depth / 2 + bend_r, sy * y, seat_bottom - bend_r), bend_r, np.pi, np.pi / 2, 5, "xz")
+            path = np.vstack([(depth / 2, sy * y, r), front, up, (depth / 2 - radius, sy * y, seat_bottom)])
+            parts.append(("leg", tube(path, r)))
+    return parts
+
+
 def generate(style: str, rng: np.random.Generator) -> list[tuple[str, trimesh.Trimesh]]:
     """Parts of one chair of ``style`` with parameters drawn from ``rng`` (metres, z up, back on +x)."""
     if style == "stool":
         return _stool(rng)
+    if style == "lounge":
+        return _lounge(rng)
     depth = rng.uniform(0.38, 0.52)
     width = rng.uniform(0.4, 0.56)
     seat_top = rng.uniform(0.42, 0.5)
