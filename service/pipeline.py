@@ -303,8 +303,9 @@ class Perceiver:
         return_segmentation: bool = False,
     ) -> PerceptionResponse:
         """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs the CPU steps (e.g. in a thread pool),
-        those up to the next model call in one call; PNG work side by side, one call each (the image decodes;
-        the segmentation's encode beside the first chunk's crops); ``predict(inputs)`` each model call.
+        those up to the next model call in one call; PNG work side by side, one call each (the image decodes, or
+        for a frame sent without a mask the colour decode beside the depth's decode and segmentation; the
+        segmentation's encode beside the first chunk's crops); ``predict(inputs)`` each model call.
 
         One offloaded call per stretch of steps, not one per step: with a pool of two threads, handing each step
         to whichever thread is free moved the frame's arrays between the cores' caches and cost 2.3 ms of CPU a
