@@ -5,7 +5,12 @@
 #   MODEL=runs/part-net/part-perception.onnx training/recipe.sh   # the closed model (1.2.0's recipe) first
 #   training/open_recipe.sh          # defaults below: the open model from it, as 1.3.0 was made
 #   FROM=runs/part-net-1.3/part-perception.onnx SINGLE_DATA=data/final-single3 ROOM_DATA=data/final-room3 \
-#       ROOM=5000 RUN=runs/part-net-1.4 VERSION=1.4.0 TRAIN_MIN=50 training/open_recipe.sh   # the shipped 1.4.0
+#       ROOM=5000 RUN=runs/part-net-1.4 VERSION=1.4.0 TRAIN_MIN=50 training/open_recipe.sh   # 1.4.0
+#   FROM=runs/part-net-1.4/part-perception.onnx SINGLE_DATA=data/os4-single ROOM_DATA=data/os4-room \
+#       SINGLE=16000 SINGLE_TEST=1000 ROOM=5000 SEGMENTER_PARAMS='{"concavity_tolerance_deg": 4.0}' \
+#       RUN=runs/ft5 VERSION=1.5.0 TRAIN_MIN=55 LR=1e-4 training/open_recipe.sh   # the shipped 1.5.0
+#   FROM= LR=1e-3 EPOCHS=12 TRAIN_MIN=72 SINGLE=16000 ... training/open_recipe.sh   # one training from
+#       random weights (the recipe budget of issue #13; models/experiments.md)
 #
 # 1.4.0 is 1.3.0 fine-tuned once more on masks of the segmenter as it now serves (see models/README.md):
 # 1.3.0's own masks came from the segmenter before its room rules, so the first line no longer makes
@@ -14,7 +19,8 @@
 #
 # Steps: generate SINGLE single-object and ROOM room scenes, both with `--segmenter-masks` (rows made by
 # service.segmentation beside the corrupted-truth ones); fine-tune FROM (an exported closed model; its
-# heads grow to the open taxonomy, training.warm_start) for at most TRAIN_MIN minutes, leaving out objects
+# heads grow to the open taxonomy, training.warm_start; empty FROM: random weights) for at most EPOCHS epochs
+# and TRAIN_MIN minutes, leaving out objects
 # under 15% visible; export; evaluate on both test splits, the service's own segmentation (mask-free) and
 # the real frames. Measured 2026-12-15 on the 2-core machine with other jobs running: generation 30 min,
 # training 48 min. Steps are skipped when their output exists.
@@ -26,27 +32,36 @@ SINGLE_DATA=${SINGLE_DATA:-data/final-single2}
 ROOM_DATA=${ROOM_DATA:-data/final-room}
 SINGLE=${SINGLE:-6000}
 ROOM=${ROOM:-3000}
-FROM=${FROM:-runs/part-net/part-perception.onnx}
+SINGLE_TEST=${SINGLE_TEST:-200}
+# SegmenterParams fields (JSON) the segmenter masks are cut with, which the model then carries; empty: the defaults
+SEGMENTER_PARAMS=${SEGMENTER_PARAMS:-}
+FROM=${FROM-runs/part-net/part-perception.onnx}
 RUN=${RUN:-runs/part-net-1.3}
 MODEL=${MODEL:-$RUN/part-perception.onnx}
 VERSION=${VERSION:-1.3.0}
 TRAIN_MIN=${TRAIN_MIN:-48}
 LR=${LR:-3e-4}
+EPOCHS=${EPOCHS:-40}
 SEED=${SEED:-0}
 
 step() { printf '\n== %s (%s)\n' "$1" "$(date +%H:%M:%S)"; }
 
-[ -f "$FROM" ] || { echo "no closed model at $FROM: run MODEL=$FROM training/recipe.sh first" >&2; exit 1; }
+masks=(--segmenter-masks ${SEGMENTER_PARAMS:+--segmenter-params "$SEGMENTER_PARAMS"})
+init=()
+if [ -n "$FROM" ]; then
+    [ -f "$FROM" ] || { echo "no closed model at $FROM: run MODEL=$FROM training/recipe.sh first" >&2; exit 1; }
+    init=(--init-from "$FROM")
+fi
 
 step "generate $SINGLE single-object scenes into $SINGLE_DATA and $ROOM room scenes into $ROOM_DATA"
 [ -f "$SINGLE_DATA/manifest.json" ] || "$PY" -m training.cli generate --out "$SINGLE_DATA" --seed "$SEED" \
-    --scenes "$SINGLE" --test-scenes 200 --workers 2 --segmenter-masks --no-progress
+    --scenes "$SINGLE" --test-scenes "$SINGLE_TEST" --workers 2 "${masks[@]}" --no-progress
 [ -f "$ROOM_DATA/manifest.json" ] || "$PY" -m training.cli generate --out "$ROOM_DATA" --seed "$SEED" \
-    --scenes-kind room --scenes "$ROOM" --test-scenes 300 --workers 2 --segmenter-masks --no-progress
+    --scenes-kind room --scenes "$ROOM" --test-scenes 300 --workers 2 "${masks[@]}" --no-progress
 
-step "fine-tune $FROM into $RUN (at most $TRAIN_MIN min)"
+step "train ${FROM:-random weights} into $RUN (at most $EPOCHS epochs and $TRAIN_MIN min)"
 [ -f "$RUN/ckpt.pt" ] || "$PY" -m training.cli train --data "$SINGLE_DATA" --room-data "$ROOM_DATA" \
-    --init-from "$FROM" --out "$RUN" --lr "$LR" --epochs 40 --time-limit-min "$TRAIN_MIN" \
+    "${init[@]}" --out "$RUN" --lr "$LR" --epochs "$EPOCHS" --time-limit-min "$TRAIN_MIN" \
     --min-visible-fraction 0.15 --jitter-shift 4 --jitter-zoom 0.1 --rotation-sigma 5 --threads 2 --seed "$SEED"
 
 step "export $MODEL"
