@@ -7,13 +7,16 @@ alternating, so each pair of requests meets the same state of the host. It print
 the median of the paired differences (new - base, milliseconds) with the share of pairs in which new was
 faster.
 
-Each request is a frame's rgb and depth (and its ``NAME.segments.png`` with ``--masks``; else mask-free)
+Each request is a frame's rgb and depth (and its ``NAME.segments.png`` with ``--masks``; else mask-free; each
+image ``NAME.KEY.npy`` instead where the frame has one)
 decoded, perceived and answered by ``Perceiver.perceive_async`` over a pool of two threads, as the HTTP
 service runs it, without HTTP (``--driver sync``: ``Perceiver.perceive`` in the calling thread).
 
     git worktree add -f /tmp/base HEAD~1
     python benchmarks/bench_ab.py --base /tmp/base                     # the working tree against HEAD~1
     python benchmarks/bench_ab.py --base /tmp/base --frames ../shared/data/real/mosd-learn3 --pairs 100
+    python benchmarks/bench_service.py --write-frame /tmp/bench   # bench_service's 4-part frame as .npy files
+    python benchmarks/bench_ab.py --base /tmp/base --frames /tmp/bench --masks --pairs 200
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
     loop = asyncio.new_event_loop()
 
     def encoded(prefix: str) -> EncodedFrame:
-        files = {k: Path(f"{prefix}.{k}.png") for k in ("rgb", "depth", "segments")}
+        files = {k: _image_file(prefix, k) for k in ("rgb", "depth", "segments")}
         options = json.loads(Path(f"{prefix}.json").read_text()) if Path(f"{prefix}.json").is_file() else {}
         segments = files["segments"].read_bytes() if masks and files["segments"].is_file() else None
         if segments is None:
@@ -72,6 +75,12 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
         else:
             loop.run_until_complete(perceiver.perceive_async(frame, predict, offload))
         print(f"{(time.perf_counter() - t0) * 1000:.3f}", flush=True)
+
+
+def _image_file(prefix: str, key: str) -> Path:
+    """``PREFIX.KEY.npy`` where the frame has one (a robot driver's raw arrays), else ``PREFIX.KEY.png``."""
+    npy = Path(f"{prefix}.{key}.npy")
+    return npy if npy.is_file() else Path(f"{prefix}.{key}.png")
 
 
 def main() -> None:

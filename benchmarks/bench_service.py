@@ -23,6 +23,7 @@ response's status and body, as wrk-style tools do, so it takes little CPU from t
     python benchmarks/bench_service.py --duration 120       # the full check with a 2-minute soak
     python benchmarks/bench_service.py --encoding png npy   # p50 at c=1, frames/s at c=8: PNG beside .npy bodies
     python benchmarks/bench_service.py --encoding npy npy-grey --server-args "--workers 2"
+    python benchmarks/bench_service.py --write-frame /tmp/bench    # the 4-part frame as .npy, for bench_ab.py
 """
 
 from __future__ import annotations
@@ -419,7 +420,19 @@ def main() -> None:
         choices=["png", "npy", "npy-grey"],
         help="only compare these body encodings (c=1 and c=8)",
     )
+    parser.add_argument(
+        "--write-frame",
+        type=Path,
+        default=None,
+        help="write the benchmark's 4-part frame as PREFIX.rgb.npy, PREFIX.depth.npy, PREFIX.segments.npy and exit "
+        "(for benchmarks/bench_ab.py)",
+    )
     args = parser.parse_args()
+    if args.write_frame is not None:
+        for key, data in encode_npy(frame_arrays()).items():
+            Path(f"{args.write_frame}.{key}.npy").write_bytes(data)
+        print(f"wrote {args.write_frame}.{{rgb,depth,segments}}.npy")
+        return
     # A SIGTERM (timeout, kill) unwinds through the finally blocks, so the servers started here stop too.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
 

@@ -8,6 +8,7 @@ Every error names the request field.
 
 from __future__ import annotations
 
+import functools
 import io
 import math
 import struct
@@ -91,17 +92,31 @@ _NPY_HEADER_ERRORS = (ValueError, TypeError, SyntaxError, RecursionError, Overfl
 
 def npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], bool, np.dtype, int]:
     """(shape, Fortran order, dtype, offset of the array data in bytes) of a ``.npy`` file (format 1.0 or 2.0),
-    read with numpy's header parser and nothing else of the file touched."""
-    stream = io.BytesIO(data)
-    readers = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+    read with numpy's header parser and nothing else of the file touched.
+
+    A robot sends the same header with every frame, so parses are kept by the header's bytes
+    (:func:`_parse_npy_header`): numpy literal-evaluates the header text, about 0.15 ms a field."""
+    magic_length, length_format = 8, {b"\x01\x00": "<H", b"\x02\x00": "<I"}.get(data[6:8], "")
+    end = len(data)
+    if data[:6] == b"\x93NUMPY" and length_format:
+        size = struct.calcsize(length_format)
+        if len(data) >= magic_length + size:
+            end = min(end, magic_length + size + struct.unpack_from(length_format, data, magic_length)[0])
     try:
-        version = np.lib.format.read_magic(stream)
-        if version not in readers:
-            raise ValueError(f"format version {version[0]}.{version[1]}; 1.0 and 2.0 are read")
-        header = readers[version](stream, max_header_size=NPY_MAX_HEADER)
+        return _parse_npy_header(bytes(memoryview(data)[: min(end, magic_length + 4 + NPY_MAX_HEADER)]))
     except _NPY_HEADER_ERRORS as exc:
         raise ImageError(field, f"has an unreadable .npy header: {str(exc).splitlines()[0]}") from None
-    shape, fortran_order, dtype = header
+
+
+@functools.lru_cache(maxsize=64)
+def _parse_npy_header(prefix: bytes) -> tuple[tuple[int, ...], bool, np.dtype, int]:
+    """:func:`npy_header` of the file's first bytes, up to the end of its header; raises numpy's errors."""
+    stream = io.BytesIO(prefix)
+    readers = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
+    version = np.lib.format.read_magic(stream)
+    if version not in readers:
+        raise ValueError(f"format version {version[0]}.{version[1]}; 1.0 and 2.0 are read")
+    shape, fortran_order, dtype = readers[version](stream, max_header_size=NPY_MAX_HEADER)
     return shape, fortran_order, dtype, stream.tell()
 
 

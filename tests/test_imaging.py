@@ -108,6 +108,22 @@ def npy_with_header(header: str, body: bytes = b"", version: bytes = b"\x01\x00"
     return b"\x93NUMPY" + version + length + text + body
 
 
+def test_npy_headers_are_parsed_once_and_never_stand_for_another_file():
+    """The parse of a header is kept by its bytes: the same header over other data gives that data; another
+    header (shape, order, version) its own array; a header made bad after a good one still fails."""
+    first, second = (rng.integers(0, 5000, (30, 40), dtype=np.uint16) for _ in range(2))
+    assert np.array_equal(decode_depth(npy(first), LIMIT), first)
+    assert np.array_equal(decode_depth(npy(second), LIMIT), second)
+    assert np.array_equal(decode_depth(npy(first[:20]), LIMIT), first[:20])
+    assert np.array_equal(decode_depth(npy(np.asfortranarray(first)), LIMIT), first)
+    header = "{'descr': '<u2', 'fortran_order': False, 'shape': (30, 40), }"
+    for version in (b"\x01\x00", b"\x02\x00"):
+        assert np.array_equal(decode_depth(npy_with_header(header, first.tobytes(), version), LIMIT), first)
+    for _ in range(2):
+        with pytest.raises(ImageError, match="unreadable .npy header"):
+            decode_depth(npy_with_header(header.replace("(30, 40)", "(30, 40"), first.tobytes()), LIMIT)
+
+
 def test_npy_images_decode_as_their_png_twins():
     rgb = rng.integers(0, 256, (30, 40, 3), dtype=np.uint8)
     # .npy colour arrays are RGB; the PNG path reads the file's BGR order: both give the same grey.
