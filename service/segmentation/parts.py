@@ -126,30 +126,34 @@ def _merge_small(
     their object (an object the merge made of separate regions) and are beyond the cap after that join the
     smallest piece kept."""
     n = len(sizes)
-    parent = np.arange(n)
-    size = sizes.astype(np.float64).copy()
+    # Python lists: the loop below reads them element by element, where numpy scalars cost several times more.
+    parent, size, owners, thin = list(range(n)), sizes.astype(np.float64).tolist(), owner.tolist(), thin.tolist()
     adjacency: list[dict[int, int]] = [{} for _ in range(n)]
     for (a, b), length in borders.items():
-        if owner[a] == owner[b]:
+        if owners[a] == owners[b]:
             adjacency[a][b] = length
             adjacency[b][a] = length
-    count = np.bincount(owner[1:], minlength=int(owner.max(initial=0)) + 1)
-    heap = [(size[k], k) for k in range(1, n)]
+    count = np.bincount(owner[1:], minlength=int(owner.max(initial=0)) + 1).tolist()
+    cap, min_px = params.max_parts_per_object, params.min_part_px
+    # Only small or thin pieces and those of objects over the cap can ever merge away (sizes only grow, a piece
+    # stops being thin and an object's count only falls): the others enter the heap only once they grow.
+    heap = [(size[k], k) for k in range(1, n) if size[k] < min_px or thin[k] or count[owners[k]] > cap]
     heapq.heapify(heap)
     while heap:
         s, k = heapq.heappop(heap)
         if parent[k] != k or s != size[k]:
             continue  # merged away, or a stale entry
-        obj = owner[k]
-        small = s < params.min_part_px or thin[k]
-        if (not small and count[obj] <= params.max_parts_per_object) or not adjacency[k]:
+        obj = owners[k]
+        small = s < min_px or thin[k]
+        if (not small and count[obj] <= cap) or not adjacency[k]:
             continue
-        target = max(adjacency[k], key=lambda j: (adjacency[k][j], size[j], -j))
+        neighbours = adjacency[k]
+        target = max(neighbours, key=lambda j: (neighbours[j], size[j], -j))
         parent[k] = target
         size[target] += size[k]
         thin[target] = False
         count[obj] -= 1
-        for j, length in adjacency[k].items():
+        for j, length in neighbours.items():
             if j == target:
                 continue
             adjacency[j].pop(k, None)
@@ -158,7 +162,7 @@ def _merge_small(
         adjacency[target].pop(k, None)
         adjacency[k] = {}
         heapq.heappush(heap, (size[target], target))
-    cap = params.max_parts_per_object
+    parent, count = np.array(parent), np.array(count)
     for obj in np.flatnonzero(count > cap):  # still over the cap: pieces without a border to merge across
         kept = sorted((k for k in range(1, n) if parent[k] == k and owner[k] == obj), key=lambda k: (-size[k], k))
         parent[kept[cap:]] = kept[cap - 1]
