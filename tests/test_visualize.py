@@ -10,7 +10,7 @@ import pytest
 
 from service.labels import CLASS_PARTS, FULL_PARTS
 from service.results import PerceptionResponse
-from service.visualize import label_colour, render_overlay, write_overlay
+from service.visualize import label_box, label_colour, place_labels, render_overlay, write_overlay
 
 
 def _part(segment_id: int, label: str | None, pixels: int = 100) -> dict:
@@ -59,9 +59,10 @@ def test_label_colours_are_stable_and_tell_parts_apart():
 
 def test_overlay_tints_segments_outlines_them_and_labels_them():
     intensity, segments, response = _scene()
-    image = render_overlay(intensity, segments, response)
-    assert image.shape[:2] == (200, 300 + 88) and image.dtype == np.uint8  # the legend panel on the right
-    image = image[:, :300]
+    overlay = render_overlay(intensity, segments, response)
+    # The legend panel on the right, the banner of the objects under the picture.
+    assert overlay.shape[0] > 200 and overlay.shape[1] == 300 + 88 and overlay.dtype == np.uint8
+    image = overlay[:200, :300]
 
     background = image[100, 10]
     assert tuple(background) == (90, 90, 90)  # untouched away from segments and text
@@ -77,7 +78,35 @@ def test_overlay_tints_segments_outlines_them_and_labels_them():
     hole = np.zeros_like(ring)
     cv2.circle(hole.view(np.uint8), (200, 80), 25, 1, thickness=-1)
     assert white[ring].any() and not white[hole & ~ring].any()
-    assert white[:30, :150].any()  # the banner with the object class
+    assert np.all(overlay[200:] > 240, axis=2).any()  # the banner with the object class
+    assert np.all(image[21:30, 131:160] == 30, axis=2).any()  # the object's dark tag inside its box's corner
+
+
+def test_labels_never_overlap_and_the_larger_segments_keep_theirs():
+    assert place_labels([[(0, 0, 10, 10)], [(5, 5, 15, 15), (20, 0, 30, 10)], [(0, 0, 4, 4)]]) == [0, 1, None]
+    assert place_labels([[(0, 0, 10, 10)]], taken=[(9, 9, 20, 20)]) == [None]
+    # A crowd of small segments beside a large one: the largest segment's label goes first, at its centroid.
+    intensity = np.full((120, 160), 90, np.uint8)
+    segments = np.zeros((120, 160), np.int32)
+    segments[40:100, 20:140] = 1
+    for k in range(12):
+        segments[5 + 3 * k : 7 + 3 * k, 60:70] = k + 2  # thin stripes, each too small for its own label
+    parts = [_part(1, "chair.seat", 7200)] + [_part(k, "chair.leg", 20) for k in range(2, 14)]
+    response = PerceptionResponse.model_validate(
+        {
+            "model": {"name": "m", "version": "1"},
+            "objects": [
+                {
+                    "segment_ids": list(range(1, 14)), "bbox": [20, 5, 140, 100], "centroid_m": None,
+                    "object_class": {"label": "chair", "probability": 0.9, "votes": {"chair": 0.9}},
+                    "rotation": None, "parts": parts,
+                }
+            ],
+        }
+    )  # fmt: skip
+    image = render_overlay(intensity, segments, response)[:120, :160]
+    seat = label_box(image.shape, "chair.seat 0.75", 80, 70, max(0.4, 120 / 960))
+    assert np.all(image[seat[1] : seat[3], seat[0] : seat[2]] > 240, axis=2).any()  # at its centroid
 
 
 def test_legend_lists_the_part_colours():
