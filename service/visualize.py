@@ -163,8 +163,10 @@ def _rotation_arrow(image: np.ndarray, mask: np.ndarray, degrees: float, scale: 
 
 
 def _legend(height: int, entries: list[tuple[str, tuple[int, int, int]]], scale: float) -> np.ndarray:
-    """The legend panel (height, width, 3): a swatch and the label of each part colour."""
-    panel = np.full((height, int(_LEGEND_WIDTH * scale), 3), 40, np.uint8)
+    """The legend panel (height, width, 3): a swatch and the label of each part colour; at least
+    ``_LEGEND_WIDTH`` (times ``scale``) wide, wider when a label needs it."""
+    longest = max((cv2.getTextSize(text, _FONT, scale, 1)[0][0] for text, _ in entries), default=0)
+    panel = np.full((height, max(int(_LEGEND_WIDTH * scale), int(30 * scale) + longest + 6), 3), 40, np.uint8)
     step = int(22 * scale)
     put_label(panel, "parts", int(8 * scale), step, scale, False)
     for k, (text, colour) in enumerate(entries):

@@ -61,7 +61,7 @@ def test_overlay_tints_segments_outlines_them_and_labels_them():
     intensity, segments, response = _scene()
     overlay = render_overlay(intensity, segments, response)
     # The legend panel on the right, the banner of the objects under the picture.
-    assert overlay.shape[0] > 200 and overlay.shape[1] == 300 + 88 and overlay.dtype == np.uint8
+    assert overlay.shape[0] > 200 and overlay.shape[1] >= 300 + 88 and overlay.dtype == np.uint8
     image = overlay[:200, :300]
 
     background = image[100, 10]
@@ -116,6 +116,11 @@ def test_legend_lists_the_part_colours():
         colour = np.array(label_colour(label))
         assert np.all(legend == colour, axis=2).sum() >= 25, label  # a swatch of that colour
     assert not np.all(legend == np.array(label_colour("chair.leg")), axis=2).any()  # only the labels present
+    # A label longer than the panel's usual width widens it rather than run past its edge.
+    response.objects[0].parts[0].label = "four_legged.body"
+    wide = render_overlay(intensity, segments, response)[:200, 300:]
+    assert wide.shape[1] > legend.shape[1]
+    assert (np.all(wide > 240, axis=2).any(axis=0).nonzero()[0].max()) < wide.shape[1] - 2  # the text ends inside
 
 
 def _marks(image: np.ndarray) -> tuple[int, int]:
