@@ -2,8 +2,9 @@
 
 Each setting is the shipped model's segmenter parameters (``--model``) with the changes of one ``--set JSON``
 (the first row: none). Every frame is segmented (``service.segmentation.segment_frame``, the shipped merge trees)
-and scored as ``part-train evaluate --segmentation auto`` matches objects: truth objects of at least 300 pixels,
-each found by the best free prediction at IoU >= 0.5; recall = found / truth objects, precision = matched
+and scored with the object matching of ``part-train evaluate --segmentation auto``
+(``training.segmentation_eval.match_objects``: truth objects of at least 300 pixels, each found by the best free
+prediction at IoU >= 0.5); recall = found / truth objects, precision = matched
 predictions / predictions. Truth: ``NAME.instances.png`` (frames of ``part-train generate --frames``), else
 ``NAME.objects.png`` with ids >= 2 (mOSD; 1 = the table, support). Settings run on ``--workers`` processes.
 
@@ -35,9 +36,7 @@ from service.model import PartModel  # noqa: E402
 from service.options import parse_options  # noqa: E402
 from service.segmentation import SegmenterParams, segment_frame  # noqa: E402
 from service.segmentation.scoring import iou_of_overlap, object_ids, overlap_by_id  # noqa: E402
-
-#: Truth objects smaller than this (pixels) are not scored, as in the mask-free evaluation.
-MIN_TRUTH_PX = 300
+from training.segmentation_eval import match_objects  # noqa: E402
 
 _FRAMES: dict[str, list] = {}
 
@@ -67,16 +66,9 @@ def score(frames: list, params: SegmenterParams) -> tuple[float, float]:
     for z, intrinsics, truth in frames:
         seg = segment_frame(z, intrinsics, params)
         overlap = overlap_by_id(object_ids(seg.segments, seg.objects), truth)
-        iou, sizes = iou_of_overlap(overlap), overlap.sum(axis=0)
-        taken: set[int] = set()
-        for t in range(1, iou.shape[1]):
-            if sizes[t] < MIN_TRUTH_PX:
-                continue
-            truth_n += 1
-            best, k = max(((iou[k, t], k) for k in range(1, iou.shape[0]) if k not in taken), default=(0.0, 0))
-            if best >= 0.5:
-                taken.add(k)
-                found += 1
+        matches = match_objects(iou_of_overlap(overlap), overlap.sum(axis=0), range(1, overlap.shape[1]))
+        truth_n += len(matches)
+        found += sum(1 for best in matches.values() if best)
         predicted += len(seg.objects)
     return found / max(truth_n, 1), found / max(predicted, 1)
 

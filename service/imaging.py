@@ -96,14 +96,11 @@ def npy_header(data: bytes, field: str) -> tuple[tuple[int, ...], bool, np.dtype
 
     A robot sends the same header with every frame, so parses are kept by the header's bytes
     (:func:`_parse_npy_header`): numpy literal-evaluates the header text, about 0.15 ms a field."""
-    magic_length, length_format = 8, {b"\x01\x00": "<H", b"\x02\x00": "<I"}.get(data[6:8], "")
-    end = len(data)
-    if data[:6] == b"\x93NUMPY" and length_format:
-        size = struct.calcsize(length_format)
-        if len(data) >= magic_length + size:
-            end = min(end, magic_length + size + struct.unpack_from(length_format, data, magic_length)[0])
+    # Magic and version (8 bytes), the header's length (2 bytes in format 1.0, 4 in 2.0, little-endian), the header.
+    size = {b"\x01\x00": 2, b"\x02\x00": 4}.get(bytes(data[6:8]), 0)
+    end = 8 + size + int.from_bytes(data[8 : 8 + size], "little")
     try:
-        return _parse_npy_header(bytes(memoryview(data)[: min(end, magic_length + 4 + NPY_MAX_HEADER)]))
+        return _parse_npy_header(bytes(data[: min(end, 8 + 4 + NPY_MAX_HEADER)]))
     except _NPY_HEADER_ERRORS as exc:
         raise ImageError(field, f"has an unreadable .npy header: {str(exc).splitlines()[0]}") from None
 

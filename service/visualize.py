@@ -42,17 +42,25 @@ def label_colour(label: str | None) -> tuple[int, int, int]:
     return int(b), int(g), int(r)
 
 
-def label_anchors(mask: np.ndarray) -> list[tuple[int, int]]:
-    """(u, v) pixels where a segment's label may go, the best first: its centroid when that lies in the segment,
-    else the segment pixel farthest from the segment's border (for non-convex or split segments, e.g. four chair
-    legs); then in each quarter of the segment's bounding box that holds some of it its pixel farthest from the
-    segment's border (the places tried when a label there would cover another)."""
+def label_anchor(mask: np.ndarray) -> tuple[int, int]:
+    """(u, v) pixel where a segment's label goes: its centroid when that lies in the segment, else the segment
+    pixel farthest from the segment's border (for non-convex or split segments, e.g. four chair legs)."""
     vs, us = np.nonzero(mask)
     u, v = int(round(us.mean())), int(round(vs.mean()))
+    if mask[v, u]:
+        return u, v
     inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)
-    if not mask[v, u]:
-        v, u = (int(c) for c in np.unravel_index(int(np.argmax(inside)), inside.shape))
-    anchors = [(u, v)]
+    v, u = np.unravel_index(int(np.argmax(inside)), inside.shape)
+    return int(u), int(v)
+
+
+def label_anchors(mask: np.ndarray) -> list[tuple[int, int]]:
+    """(u, v) pixels where a segment's label may go, the best first: :func:`label_anchor`, then in each quarter of
+    the segment's bounding box that holds some of it its pixel farthest from the segment's border (the places tried
+    when a label at the first would cover another)."""
+    anchors = [label_anchor(mask)]
+    vs, us = np.nonzero(mask)
+    inside = cv2.distanceTransform(mask.astype(np.uint8), cv2.DIST_L2, 3)
     u_mid, v_mid = (int(us.min()) + int(us.max()) + 1) // 2, (int(vs.min()) + int(vs.max()) + 1) // 2
     for rows in (slice(0, v_mid), slice(v_mid, None)):
         for cols in (slice(0, u_mid), slice(u_mid, None)):
@@ -63,16 +71,25 @@ def label_anchors(mask: np.ndarray) -> list[tuple[int, int]]:
     return anchors
 
 
-def label_box(
-    shape: tuple[int, ...], text: str, u: int, v: int, scale: float, centred: bool = True
-) -> tuple[int, int, int, int]:
-    """(x0, y0, x1, y1) pixels a :func:`put_label` text covers in an image of ``shape``, its outline included
-    (x1, y1 exclusive): centred on (u, v) if ``centred`` else starting there, kept in the image."""
+def _text_origin(
+    shape: tuple[int, ...], text: str, u: int, v: int, scale: float, centred: bool
+) -> tuple[int, int, int, int, int]:
+    """(x, y, width, height, baseline) of ``text``: the origin ``cv2.putText`` draws it at, centred on (u, v) if
+    ``centred`` else starting there, kept in an image of ``shape``, and its size (pixels)."""
     (w, h), base = cv2.getTextSize(text, _FONT, scale, 1)
     x = u - w // 2 if centred else u
     y = v + h // 2 if centred else v
     x = int(np.clip(x, 2, max(2, shape[1] - w - 2)))
     y = int(np.clip(y, h + 2, max(h + 2, shape[0] - base - 2)))
+    return x, y, w, h, base
+
+
+def label_box(
+    shape: tuple[int, ...], text: str, u: int, v: int, scale: float, centred: bool = True
+) -> tuple[int, int, int, int]:
+    """(x0, y0, x1, y1) pixels a :func:`put_label` text covers in an image of ``shape``, its outline included
+    (x1, y1 exclusive): centred on (u, v) if ``centred`` else starting there, kept in the image."""
+    x, y, w, h, base = _text_origin(shape, text, u, v, scale, centred)
     return x - 1, y - h - 1, x + w + 1, y + base + 1
 
 
@@ -81,10 +98,9 @@ def put_label(image: np.ndarray, text: str, u: int, v: int, scale: float, centre
 
     The outline is the dilated glyph mask: drawing a thicker black text instead would shift it, since OpenCV
     advances each glyph by the stroke thickness."""
-    x0, _, _, y1 = label_box(image.shape, text, u, v, scale, centred)
-    _, base = cv2.getTextSize(text, _FONT, scale, 1)
+    x, y, _, _, _ = _text_origin(image.shape, text, u, v, scale, centred)
     glyphs = np.zeros(image.shape[:2], np.uint8)
-    cv2.putText(glyphs, text, (x0 + 1, y1 - base - 1), _FONT, scale, 255, 1, cv2.LINE_AA)
+    cv2.putText(glyphs, text, (x, y), _FONT, scale, 255, 1, cv2.LINE_AA)
     outline = cv2.dilate(glyphs, np.ones((3, 3), np.uint8), iterations=1)
     image[outline > 0] = (image[outline > 0] * (1 - outline[outline > 0, None] / 255.0)).astype(np.uint8)
     alpha = glyphs[:, :, None] / 255.0

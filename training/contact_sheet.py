@@ -26,7 +26,7 @@ from matplotlib import colormaps
 
 from service.crops import crop_box
 from service.labels import CLASSES, FULL_PARTS, UNKNOWN
-from service.visualize import label_anchors, put_label
+from service.visualize import label_anchor, put_label
 from training.data_engine import (
     ROOM_BLOCK,
     Settings,
@@ -202,8 +202,7 @@ def room_tiles(sample, depth_mm_range: tuple[float, float]) -> np.ndarray:
         name = o.kind if o.class_name == UNKNOWN else o.class_name
         mine = instance == o.object_id
         if mine.any():  # an object of a few pixels may vanish in the scaled tile
-            text = f"{name} {o.visible_fraction:.2f}{' cut' if o.cut else ''}"
-            put_label(instances, text, *label_anchors(mine)[0], 0.4)
+            put_label(instances, f"{name} {o.visible_fraction:.2f}{' cut' if o.cut else ''}", *label_anchor(mine), 0.4)
     tiles = [
         scaled(cv2.cvtColor(frame.intensity, cv2.COLOR_GRAY2RGB)),
         scaled(_depth_colours(sample.noisy_depth, *depth_mm_range)),

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -166,22 +167,18 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
                 part_label[part.segment_id] = names.index(part.label) + 1  # the model's list extends FULL_PARTS
     predicted = region[segments]
     overlap = overlap_by_id(predicted, truth.instances)
-    iou, sizes = iou_of_overlap(overlap), overlap.sum(axis=0)
-    taken: set[int] = set()
+    matches = match_objects(iou_of_overlap(overlap), overlap.sum(axis=0), truth.objects, min_pixels)
+    taken = {best for best in matches.values() if best}
     scores.predicted += len(answer.objects)
-    for tid, info in truth.objects.items():
-        if tid >= iou.shape[1] or sizes[tid] < min_pixels:
-            continue
+    for tid, best in matches.items():
+        info = truth.objects[tid]
         half = (info.get("visible_fraction") or 0) >= 0.5
         scores.truth += 1
         scores.truth_by_class[info["class"]] += 1
         scores.truth_half_visible += half
-        candidates = [(iou[k, tid], k) for k in range(1, iou.shape[0]) if k not in taken]
-        best_iou, best = max(candidates, default=(0.0, 0))
-        if best_iou < MATCH_IOU:
+        if not best:
             scores.missed[_why_missed(overlap, tid)] += 1
             continue
-        taken.add(best)
         scores.found += 1
         scores.found_half_visible += half
         obj = answer.objects[best - 1]
@@ -207,6 +204,26 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
     scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
     scores.part_pixels_covered += int((known & (segments > 0)).sum())
     scores.part_pixels_bound += part_accuracy(segments, np.where(known, truth.parts, 0))[0]
+
+
+def match_objects(
+    iou: np.ndarray, sizes: np.ndarray, truth_ids: Iterable[int], min_pixels: int = 300
+) -> dict[int, int]:
+    """The predicted object each scored truth object is matched to (0 = missed), by truth id in ``truth_ids`` order.
+
+    ``iou``: (P + 1, T + 1) IoU of predicted objects 1..P with truth ids 0..T; ``sizes``: (T + 1,) pixels of each
+    truth id. Truth ids without a column or under ``min_pixels`` pixels are not scored; each scored one takes the
+    prediction not yet taken with the highest IoU, when that is at least ``MATCH_IOU``."""
+    matches: dict[int, int] = {}
+    taken: set[int] = set()
+    for tid in truth_ids:
+        if tid >= iou.shape[1] or sizes[tid] < min_pixels:
+            continue
+        best_iou, best = max(((iou[k, tid], k) for k in range(1, iou.shape[0]) if k not in taken), default=(0.0, 0))
+        matches[tid] = best if best_iou >= MATCH_IOU else 0
+        if matches[tid]:
+            taken.add(best)
+    return matches
 
 
 def _why_missed(overlap: np.ndarray, tid: int) -> str:
