@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import os
 
+import cv2
 import pytest
 from typer.testing import CliRunner
 
 from service.api import cli
 from service.api.settings import Settings, env_name
+from service.api.state import ServiceState
 
 #: A valid non-default value of every settings field, as text.
 OTHER_VALUES = {
@@ -27,6 +29,7 @@ OTHER_VALUES = {
     "max_hold_s": "0.5",
     "threads": "1",
     "preprocess_threads": "4",
+    "opencv_threads": "2",
     "log_level": "warning",
     "shutdown_timeout_s": "5.0",
 }
@@ -83,3 +86,18 @@ def test_a_bad_value_is_refused_naming_the_variable(tiny_model_path):
     result = CliRunner().invoke(cli.app, ["--model", str(tiny_model_path), "--max-queue", "-1"])
     assert result.exit_code != 0
     assert "PART_MAX_QUEUE" in result.output
+
+
+def test_the_service_sets_opencv_threads_when_it_starts_its_pool():
+    """``opencv_threads`` reaches OpenCV (a process-wide setting); 0 gives OpenCV's default back."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(-1)
+    default = cv2.getNumThreads()
+    try:
+        for threads, expected in ((1, 1), (3, 3), (0, default)):
+            state = ServiceState(Settings(opencv_threads=threads))
+            assert state.executor is state.executor
+            assert cv2.getNumThreads() == expected
+            state.close()
+    finally:
+        cv2.setNumThreads(before)

@@ -77,6 +77,13 @@ class Settings(BaseModel):
     preprocess_threads: int = Field(
         default=0, ge=0, le=256, description="Threads decoding and preprocessing frames (0 = one per core)."
     )
+    opencv_threads: int = Field(
+        default=1,
+        ge=0,
+        le=256,
+        description="OpenCV threads inside each image operation (0 = one per core, OpenCV's default). 1: the "
+        "preprocess threads are the parallelism; splitting each operation as well cost 1-2 ms of CPU a frame.",
+    )
     log_level: LogLevel = Field(default="info", description="Log level of the JSON logs.")
     shutdown_timeout_s: float = Field(
         default=30.0, gt=0, description="Longest wait for in-flight requests on shutdown, seconds."

@@ -8,6 +8,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
+import cv2
 import numpy as np
 from fastapi import Depends, Request
 
@@ -56,8 +57,10 @@ class ServiceState:
 
     @property
     def executor(self) -> ThreadPoolExecutor:
-        """The decode/preprocess thread pool (made on first use, again after :meth:`close`)."""
+        """The decode/preprocess thread pool (made on first use, again after :meth:`close`), and OpenCV's own
+        threads set to ``settings.opencv_threads`` (for the whole process: it is OpenCV's one setting)."""
         if self._executor is None:
+            cv2.setNumThreads(self.settings.opencv_threads or -1)  # -1: OpenCV's default, one per core
             self._executor = ThreadPoolExecutor(self.settings.preprocess_pool_size, thread_name_prefix="part-prep")
         return self._executor
 
