@@ -82,7 +82,8 @@ class Settings(BaseModel):
         ge=0,
         le=256,
         description="OpenCV threads inside each image operation (0 = one per core, OpenCV's default). 1: the "
-        "preprocess threads are the parallelism; splitting each operation as well cost 1-2 ms of CPU a frame.",
+        "preprocess threads are the parallelism (1-2 ms less CPU a frame under load; a lone request may take "
+        "0.5 ms longer).",
     )
     log_level: LogLevel = Field(default="info", description="Log level of the JSON logs.")
     shutdown_timeout_s: float = Field(
