@@ -5,7 +5,11 @@ Cases (each sent ``--repeat`` times, one at a time):
 - ``depth-as-segments``: the frame's 16-bit depth image sent again as its segment mask (thousands of ids);
 - ``worst-within-limits``: 256 segments of 16x16 pixels in four objects of 64 (the limits' worst case);
 - ``largest-images``: rgb, depth and segments of the largest size the pixel limit allows (``--max-pixels``);
-- ``npy-lying-header``: a ``.npy`` depth whose header claims 100 GB (a few hundred bytes of body).
+- ``npy-lying-header``: a ``.npy`` depth whose header claims 100 GB (a few hundred bytes of body);
+- ``long-thin-image``: 4 x 1,000,000 pixels (within the pixel limit, a side over ``sqrt(2 x max_pixels)``), one
+  segment across it: refused before it is decoded;
+- ``widest-images``: the widest frame the limits allow (that longest side, as many rows as the pixel limit
+  leaves), one object across all of it: the largest crop window a request can make.
 - ``mask-free-noise``, ``mask-free-many-objects``, ``mask-free-largest``: no mask, so the service segments
   the frame: depth of uniform random noise; a plane studded with 140 blocks 20 cm proud of it; the
   largest frame (a plane) the pixel limit allows.
@@ -35,7 +39,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from service.api.local_server import start_server  # noqa: E402
-from service.imaging import MAX_PIXELS  # noqa: E402
+from service.imaging import MAX_PIXELS, max_side  # noqa: E402
 
 SHIPPED = REPO / "models" / "part-perception.onnx"
 
@@ -82,6 +86,14 @@ def cases(max_pixels: int) -> dict[str, tuple[dict, dict]]:
     np.lib.format.write_array_header_1_0(header, {"descr": "<u2", "fortran_order": False, "shape": (250000, 200000)})
     lying = header.getvalue() + b"\x00" * 64  # magic, header, and 64 of the 100 GB it claims
     out["npy-lying-header"] = ({"rgb": png(grey), "depth": lying, "segments": png(worst)}, {})
+    thin_grey, thin_depth = base_frame(4, min(max_pixels // 4, 1_000_000))  # libpng's widest: 1,000,000
+    out["long-thin-image"] = ({"rgb": png(thin_grey), "depth": png(thin_depth), "segments": png(thin_depth)}, {})
+    wide = max_side(max_pixels)
+    wide_grey, wide_depth = base_frame(max_pixels // wide, wide)
+    out["widest-images"] = (
+        {"rgb": png(wide_grey), "depth": png(wide_depth), "segments": png(np.ones_like(wide_depth))},
+        {},
+    )
     # Without a mask the service segments the frame itself: the same bounds must hold for its own segments.
     noise = np.random.default_rng(0).integers(500, 4000, size=(480, 640)).astype(np.uint16)
     out["mask-free-noise"] = ({"rgb": png(grey), "depth": png(noise)}, {})

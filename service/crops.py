@@ -142,7 +142,9 @@ def crop_object(
 
     interp_dense = cv2.INTER_AREA if side > CROP_SIZE else cv2.INTER_LINEAR
     dense = np.zeros((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
-    dense[0] = _resize(_window(intensity, box).astype(np.float32) / 255.0, interp_dense)
+    grey = _window(intensity, box).astype(np.float32)
+    grey /= 255.0  # in place: a frame-wide object's window has millions of pixels
+    dense[0] = _resize(grey, interp_dense)
     if np.isfinite(z_ref):
         np.subtract(z_win[sample], np.float32(z_ref), out=dense[1], where=valid[sample])
     else:  # depths beyond float32 (see depth_to_metres): no reference to subtract, the inputs stay non-finite

@@ -117,6 +117,27 @@ def _parse_npy_header(prefix: bytes) -> tuple[tuple[int, ...], bool, np.dtype, i
     return shape, fortran_order, dtype, stream.tell()
 
 
+def max_side(max_pixels: int) -> int:
+    """The longest image side accepted with ``max_pixels`` (width x height): ``sqrt(2 x max_pixels)``, 2896 for
+    2048 x 2048. An object's crop window is a square about its longer side, so a long thin image within the pixel
+    limit (4 x 1,000,000) would otherwise make a window of 1.2 M x 1.2 M pixels; bounded so, a window has at most
+    about 2.9 x ``max_pixels``."""
+    return math.isqrt(2 * max_pixels)
+
+
+def check_size(field: str, width: int, height: int, max_pixels: int) -> None:
+    """:class:`ImageTooLargeError` (HTTP 413) naming ``field`` when the image has more than ``max_pixels`` pixels or
+    a side longer than :func:`max_side`."""
+    if width * height > max_pixels:
+        raise ImageTooLargeError(field, f"has {width}x{height} pixels, more than the limit of {max_pixels}")
+    if max(width, height) > max_side(max_pixels):
+        raise ImageTooLargeError(
+            field,
+            f"is {width}x{height} pixels, a side longer than the limit of {max_side(max_pixels)} "
+            f"(the square root of twice the pixel limit {max_pixels})",
+        )
+
+
 def load_npy(
     data: bytes, field: str, max_pixels: int, itemsizes: tuple[int, ...], channels: tuple[int, ...]
 ) -> np.ndarray:
@@ -125,7 +146,8 @@ def load_npy(
     ``data`` itself when it is stored so (C order, native byte order), else one copy.
 
     Everything is checked on the header before the array is made: dtype (no objects, so nothing is ever
-    unpickled), rank, channels, the pixel limit, and that the header claims exactly the bytes present.
+    unpickled), rank, channels, the size limits (:func:`check_size`), and that the header claims exactly the bytes
+    present.
     """
     shape, fortran_order, dtype, offset = npy_header(data, field)
     names = " or ".join(f"uint{8 * size}" for size in itemsizes)
@@ -137,8 +159,7 @@ def load_npy(
     height, width = shape[:2]
     if height < 1 or width < 1:
         raise ImageError(field, f"has no pixels (.npy shape {shape})")
-    if width * height > max_pixels:
-        raise ImageTooLargeError(field, f"has {width}x{height} pixels, more than the limit of {max_pixels}")
+    check_size(field, width, height, max_pixels)
     claimed = math.prod(shape) * dtype.itemsize
     if len(data) - offset != claimed:
         raise ImageError(
@@ -162,7 +183,7 @@ def decode_image(
     OpenCV (3 channels in BGR order), ``.npy`` with :func:`load_npy` (channels as stored).
 
     Raises :class:`ImageError` for empty, unsupported or undecodable data and :class:`ImageTooLargeError`
-    when width x height exceeds ``max_pixels``.
+    when width x height exceeds ``max_pixels`` or a side :func:`max_side`.
     """
     if not data:
         raise ImageError(field, "is empty")
@@ -177,8 +198,7 @@ def decode_image(
     if size is None or 0 in size:
         raise ImageError(field, f"has an unreadable {fmt.upper()} header")
     width, height = size
-    if width * height > max_pixels:
-        raise ImageTooLargeError(field, f"has {width}x{height} pixels, more than the limit of {max_pixels}")
+    check_size(field, width, height, max_pixels)
     image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None or image.size == 0:
         raise ImageError(field, f"cannot be decoded as {fmt.upper()}")

@@ -36,6 +36,9 @@ __all__ = ["estimate_normals", "normals_at"]
 _MIN_WINDOW = 2.0
 #: Output rows per band.
 _BAND_ROWS = 48
+#: Most pixels of the window :func:`normals_at` back-projects at once (about 50 bytes each while it works); a
+#: larger one is done in bands of its grid rows, each with the context it needs.
+_MAX_WINDOW_PIXELS = 1 << 20
 
 
 def estimate_normals(
@@ -131,6 +134,14 @@ def normals_at(
     if row_ok.size == 0 or col_ok.size == 0:
         return out
     rv, cu = rows[row_ok], cols[col_ok]
+    if (rv[-1] - rv[0] + 1) * (cu[-1] - cu[0] + 1) > _MAX_WINDOW_PIXELS and len(rv) > 1:
+        # A frame-wide object: two bands of grid rows, each summed from its own integral image (the same
+        # windows, so the same normals up to float rounding), halved again until each is small enough.
+        half = len(rows) // 2
+        bands = (rows[:half], rows[half:])
+        return np.concatenate(
+            [normals_at(z, intrinsics, b, cols, max_depth_change_factor, normal_smoothing_size) for b in bands]
+        )
     z_roi = z[rv[0] : rv[-1] + 1, cu[0] : cu[-1] + 1]
     if not np.isfinite(z_roi).any():
         return out

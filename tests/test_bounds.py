@@ -5,6 +5,7 @@ inputs made in chunks, and admission control (a full queue and a passed deadline
 from __future__ import annotations
 
 import asyncio
+import io
 import time
 from pathlib import Path
 
@@ -267,3 +268,44 @@ def test_many_segments_over_http_answer_422_naming_segments(app):
         assert time.perf_counter() - t0 < 2.0
     assert response.status_code == 422
     assert response.json()["error"]["field"] == "segments"
+
+
+def _npy(image: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, image, allow_pickle=False)
+    return buffer.getvalue()
+
+
+@pytest.mark.parametrize("masked", [True, False])
+@pytest.mark.parametrize("encoding, h, w", [("png", 4, 1_000_000), ("npy", 3, 1_398_101)])
+def test_a_long_thin_image_within_the_pixel_limit_answers_413_naming_it(app, masked, encoding, h, w):
+    """4 x 1,000,000 pixels is within the 4,194,304-pixel limit, but an object across it would have a square crop
+    window of 1.2 M x 1.2 M pixels: the longer side is bounded too, before anything is decoded or cropped."""
+    from fastapi.testclient import TestClient
+
+    frame = {  # a grey camera's images and 8-bit segments: the .npy body within the 20 MB limit
+        "rgb": np.full((h, w), 120, np.uint8),
+        "depth": np.full((h, w), 1500, np.uint16),
+        "segments": np.ones((h, w), np.uint8),
+    }
+    if not masked:
+        del frame["segments"]
+    if encoding == "png":
+        request = multipart(encode_frame(frame))
+    else:
+        request = {"files": {k: (f"{k}.npy", _npy(v), "application/x-npy") for k, v in frame.items()}}
+    with TestClient(app) as client:
+        response = client.post("/v1/perceive", **request)
+    assert response.status_code == 413, response.text
+    error = response.json()["error"]
+    assert error["field"] == "rgb" and "2896" in error["message"]
+
+
+def test_the_longest_side_limit_follows_max_pixels():
+    from service.imaging import ImageTooLargeError, decode_depth, max_side
+
+    assert max_side(2048 * 2048) == 2896 and max_side(640 * 480) == 783
+    wide = np.zeros((1, 2897), np.uint16)
+    with pytest.raises(ImageTooLargeError, match="2896"):
+        decode_depth(encode_frame({"d": wide})["d"], 2048 * 2048)
+    assert decode_depth(encode_frame({"d": wide[:, :2896]})["d"], 2048 * 2048).shape == (1, 2896)

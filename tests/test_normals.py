@@ -330,3 +330,22 @@ def test_normals_at_equals_the_full_frame_computation_at_the_grid():
             assert np.nanmax(np.abs(ours - expected)) < 1e-5
     empty = normals_at(np.full((10, 10), np.nan, np.float32), Intrinsics(), np.arange(10), np.arange(10))
     assert empty.shape == (10, 10, 3) and np.isnan(empty).all()
+
+
+def test_normals_at_in_bands_gives_the_same_normals(monkeypatch):
+    """A window over the band limit (a frame-wide object) is done in bands of grid rows: the same normals up to
+    float rounding, the same undefined pixels."""
+    from service import normals
+    from service.camera import depth_to_metres
+    from service.crops import nearest_index
+    from tests.conftest import SAMPLE_NAMES, load_sample_frame
+
+    frame, _ = load_sample_frame(SAMPLE_NAMES[0])
+    z = depth_to_metres(frame.depth, frame.depth_scale)
+    grid_rows, grid_cols = nearest_index(z.shape[0]), nearest_index(z.shape[1])
+    whole = normals.normals_at(z, frame.intrinsics, grid_rows, grid_cols)
+    monkeypatch.setattr(normals, "_MAX_WINDOW_PIXELS", 20_000)  # about 8 bands of this 640x480 frame
+    banded = normals.normals_at(z, frame.intrinsics, grid_rows, grid_cols)
+    assert np.array_equal(np.isnan(whole), np.isnan(banded))
+    assert (~np.isnan(whole[..., 0])).sum() > 1000
+    assert np.nanmax(np.abs(whole - banded)) < 1e-5

@@ -43,7 +43,10 @@ class Settings(BaseModel):
     )
     max_body_mb: float = Field(default=20.0, gt=0, le=1024, description="Largest request body, megabytes.")
     max_pixels: int = Field(
-        default=MAX_PIXELS, ge=1, description="Largest image, pixels (width x height); 1920x1080 sensors fit."
+        default=MAX_PIXELS,
+        ge=1,
+        description="Largest image, pixels (width x height); 1920x1080 sensors fit. No side may be longer than "
+        "sqrt(2 x max_pixels) (2896 by default), which bounds an object's square crop window.",
     )
     max_segments: int = Field(
         default=Limits.max_segments, ge=1, le=65535, description="Most segments in one frame (more: 422)."
