@@ -15,6 +15,7 @@ Raw channels are normalised with :func:`normalise` and the statistics stored in 
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -100,6 +101,60 @@ def _resize(image: np.ndarray, interpolation: int) -> np.ndarray:
     return cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=interpolation)
 
 
+def _part_masks(seg_win: np.ndarray, obj_win: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """(P, S, S) bool: each segment of ``ids`` where an area resize (``cv2.INTER_AREA``) of its 0/1 window mask is
+    above 0, i.e. where it covers any window pixel of a crop pixel's area: every part stays visible, down to a
+    one-pixel segment. ``obj_win``: the window's pixels of any of ``ids``.
+
+    A window larger than the crop (up to ``_AREA_SPANS_MAX`` pixels), of at most 64 parts, is reduced for all its
+    parts at once: each part is one bit of a pixel's word, OR-ed over the window pixels that each crop pixel's area
+    takes (:func:`_area_spans`). The same masks as one resize a part (tests/test_crops.py), 3.6x faster for 13 parts
+    of a 300-pixel window. Others (enlarged, very large or of very many parts) take one resize a part."""
+    if not CROP_SIZE < seg_win.shape[0] <= _AREA_SPANS_MAX or len(ids) > 64:
+        return np.stack([_resize((seg_win == i).astype(np.float32), cv2.INTER_AREA) > 0 for i in ids])
+    word = next(
+        np.dtype(t) for t in (np.uint8, np.uint16, np.uint32, np.uint64) if np.dtype(t).itemsize * 8 >= len(ids)
+    )
+    inside = seg_win[obj_win]
+    if ids.max() < 1 << 16:  # each object pixel's bit, by a table over the ids (16-bit masks: always)
+        bit_of = np.zeros(int(ids.max()) + 1, dtype=word)
+        bit_of[ids] = np.left_shift(word.type(1), np.arange(len(ids), dtype=word))
+        pixel_bits = bit_of[inside]
+    else:
+        order = np.argsort(ids)
+        pixel_bits = np.left_shift(word.type(1), order[np.searchsorted(ids[order], inside)].astype(word))
+    side = seg_win.shape[0]
+    width = -(-side * word.itemsize // 8) * 8 // word.itemsize  # columns padded to whole 8-byte groups
+    bits = np.zeros((side, width), dtype=word)
+    bits[:, :side][obj_win] = pixel_bits
+    starts, shared = _area_spans(side)
+    for _ in range(2):  # rows, then columns (transposed), OR-ed 8 bytes at a time: 9x faster than by word
+        wide = bits.view(np.uint64)
+        reduced = np.bitwise_or.reduceat(wide, starts, axis=0)
+        reduced[shared] |= wide[starts[shared + 1]]
+        bits = np.ascontiguousarray(reduced.view(word)[:, :side].T)
+    return ((bits[None] >> np.arange(len(ids), dtype=word)[:, None, None]) & word.type(1)).astype(bool)
+
+
+#: Largest window side whose area spans :func:`_area_spans` reads off an identity matrix (4 MB of float32).
+_AREA_SPANS_MAX = 1024
+
+
+@functools.lru_cache(maxsize=_AREA_SPANS_MAX)
+def _area_spans(side: int) -> tuple[np.ndarray, np.ndarray]:
+    """Which pixels of a ``side``-pixel window axis (``side`` > CROP_SIZE) each crop pixel's area takes, as
+    ``cv2.resize`` with ``INTER_AREA`` weighs them (read off the resize of an identity matrix, so it is OpenCV's own
+    rule, its rounding included): (CROP_SIZE,) first window pixel of each crop pixel, and the crop pixels whose
+    area also takes the next one's first pixel (neighbouring areas share at most that one pixel)."""
+    weighs = cv2.resize(np.eye(side, dtype=np.float32), (CROP_SIZE, side), interpolation=cv2.INTER_AREA) > 0
+    starts = weighs.argmax(axis=0)
+    ends = side - 1 - weighs[::-1].argmax(axis=0)
+    contiguous = np.array_equal(weighs.sum(axis=0), ends - starts + 1)
+    if not (contiguous and starts[0] == 0 and ends[-1] == side - 1 and np.isin(ends[:-1] - starts[1:], (-1, 0)).all()):
+        raise RuntimeError(f"cv2.INTER_AREA's areas for a {side}-pixel window are not consecutive spans")
+    return starts, np.flatnonzero(ends[:-1] == starts[1:])
+
+
 def nearest_index(side: int) -> np.ndarray:
     """(CROP_SIZE,) window pixel each crop pixel samples, as ``cv2.resize`` with ``INTER_NEAREST`` picks it
     (``min(floor(x / (CROP_SIZE / side)), side - 1)``), so sampling equals that resize bit for bit."""
@@ -156,8 +211,7 @@ def crop_object(
         n[~obj_sampled[r, c] | np.isnan(n).any(axis=2)] = 0
         dense[2:5, r, c] = n.transpose(2, 0, 1)
 
-    # Area-resized part masks keep every part visible, down to a one-pixel segment.
-    part_masks = np.stack([_resize((seg_win == i).astype(np.float32), cv2.INTER_AREA) > 0 for i in ids])
+    part_masks = _part_masks(seg_win, obj_win, ids)
     object_mask = obj_sampled | part_masks.any(axis=0)
     return ObjectCrop(dense=dense, object_mask=object_mask, part_masks=part_masks, segment_ids=ids, box=box)
 

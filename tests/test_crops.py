@@ -123,3 +123,36 @@ def test_nearest_index_samples_as_cv2_nearest_resize(side):
     resized = cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_NEAREST)
     index = nearest_index(side)
     assert np.array_equal(image[np.ix_(index, index)], resized)
+
+
+def _one_resize_a_part(seg_win: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    return np.stack(
+        [
+            cv2.resize((seg_win == i).astype(np.float32), (CROP_SIZE, CROP_SIZE), interpolation=cv2.INTER_AREA) > 0
+            for i in ids
+        ]
+    )
+
+
+def test_part_masks_equal_one_area_resize_a_part():
+    """All parts at once (bits OR-ed over OpenCV's area spans) give exactly the masks of one INTER_AREA resize a
+    part: windows from enlarged to beyond the spans' limit, 1 to 70 parts, one-pixel parts, ids in any order, of 16 bits and more."""
+    from service.crops import _part_masks
+
+    rng = np.random.default_rng(0)
+    sides = [50, 96, 97, 100, 191, 192, 193, 288, 289, 300, 479, 577, 640, 1000, 1024, 1025, 1300]
+    for trial in range(2 * 17 + 20):
+        side = sides[trial % len(sides)] if trial < 2 * len(sides) else int(rng.integers(97, 700))
+        seg = np.zeros((side, side), np.int64)
+        for _ in range(int(rng.integers(1, 71 if trial < 17 else 20))):
+            sid = int(rng.integers(1, 60000 if trial % 3 else 10**7))  # 16-bit ids, and larger ones
+            if rng.random() < 0.3:
+                seg[rng.integers(0, side), rng.integers(0, side)] = sid
+            else:
+                r0, c0 = rng.integers(0, side, 2)
+                h, w = rng.integers(1, side // 3 + 2, 2)
+                seg[r0 : r0 + h, c0 : c0 + w] = sid
+        present = np.unique(seg[seg > 0])
+        ids = rng.permutation(present)[: max(1, len(present) - int(rng.integers(0, 2)))]
+        ours = _part_masks(seg, np.isin(seg, ids), ids)
+        assert ours.dtype == bool and np.array_equal(ours, _one_resize_a_part(seg, ids)), (side, len(ids))
