@@ -136,7 +136,8 @@ def _one_resize_a_part(seg_win: np.ndarray, ids: np.ndarray) -> np.ndarray:
 
 def test_part_masks_equal_one_area_resize_a_part():
     """All parts at once (bits OR-ed over OpenCV's area spans) give exactly the masks of one INTER_AREA resize a
-    part: windows from enlarged to beyond the spans' limit, 1 to 70 parts, one-pixel parts, ids in any order, of 16 bits and more."""
+    part: windows from enlarged to beyond the spans' limit, 1 to 70 parts, one-pixel parts, ids in any order, of 16
+    bits and more."""
     from service.crops import _part_masks
 
     rng = np.random.default_rng(0)
