@@ -157,3 +157,13 @@ def test_part_masks_equal_one_area_resize_a_part():
         ids = rng.permutation(present)[: max(1, len(present) - int(rng.integers(0, 2)))]
         ours = _part_masks(seg, np.isin(seg, ids), ids)
         assert ours.dtype == bool and np.array_equal(ours, _one_resize_a_part(seg, ids)), (side, len(ids))
+
+
+def test_every_window_side_of_the_one_pass_masks_has_consecutive_areas():
+    """OpenCV's INTER_AREA areas are consecutive spans, neighbours sharing at most one pixel, for every window side
+    the one-pass part masks take (else :func:`service.crops._area_spans` raises)."""
+    from service.crops import _AREA_SPANS_MAX, _area_spans
+
+    for side in range(CROP_SIZE + 1, _AREA_SPANS_MAX + 1):
+        starts, shared = _area_spans(side)
+        assert starts[0] == 0 and np.all(np.diff(starts) > 0) and shared.size <= CROP_SIZE - 1
