@@ -10,9 +10,10 @@ Cases (each sent ``--repeat`` times, one at a time):
   segment across it: refused before it is decoded;
 - ``widest-images``: the widest frame the limits allow (that longest side, as many rows as the pixel limit
   leaves), one object across all of it: the largest crop window a request can make.
-- ``mask-free-noise``, ``mask-free-many-objects``, ``mask-free-largest``: no mask, so the service segments
-  the frame: depth of uniform random noise; a plane studded with 140 blocks 20 cm proud of it; the
-  largest frame (a plane) the pixel limit allows.
+- ``mask-free-noise``, ``mask-free-many-objects``, ``mask-free-largest``, ``mask-free-widest-studded``: no mask,
+  so the service segments the frame: depth of uniform random noise; a plane studded with 140 blocks 20 cm proud
+  of it; the largest frame (a plane) the pixel limit allows; the widest frame the limits allow, studded with
+  blocks (about 80 objects).
 
 The server's RSS is sampled every 5 ms from /proc while each request runs; the table gives its peak
 during the case, and the RSS before the first and after the last case (does memory come back?).
@@ -102,6 +103,10 @@ def cases(max_pixels: int) -> dict[str, tuple[dict, dict]]:
     studs[(yy % 48 < 32) & (xx % 48 < 32)] -= 200  # 140 blocks 20 cm proud of the plane
     out["mask-free-many-objects"] = ({"rgb": png(grey), "depth": png(studs)}, {})
     out["mask-free-largest"] = ({"rgb": png(big_grey), "depth": png(big_depth)}, {})
+    wide_studs = wide_depth.copy()
+    wy, wx = np.mgrid[0 : wide_studs.shape[0], 0 : wide_studs.shape[1]]
+    wide_studs[(wy % 200 < 120) & (wx % 300 < 150)] -= 200
+    out["mask-free-widest-studded"] = ({"rgb": png(wide_grey), "depth": png(wide_studs)}, {})
     return out
 
 

@@ -474,13 +474,9 @@ class Perceiver:
         if z is None:
             z = depth_to_metres(frame.depth, frame.depth_scale)
         planned, row = [], 0
-        for group in groups:
-            if len(groups) == 1 and not unassigned:  # the one object is every object pixel
-                at = where
-            else:
-                member = np.zeros(len(counts), dtype=bool)
-                member[group] = True
-                at = where[member[ids_at]]
+        one = len(groups) == 1 and not unassigned  # the one object is every object pixel
+        pixel_sets = [where] if one else _pixels_by_object(where, ids_at, groups, len(counts))
+        for group, at in zip(groups, pixel_sets, strict=True):
             rows, cols = np.divmod(at, w)
             v0, v1, u0, u1 = int(rows[0]), int(rows[-1]) + 1, int(cols.min()), int(cols.max()) + 1
             box = square_box(v0, v1, u0, u1)
@@ -625,6 +621,20 @@ class Perceiver:
         degrees, best, probability = fuse_rotation(values, weights, mode)
         width = float(self.meta.rotation["bin_width_degrees"]) if mode == "binned" else None
         return RotationResult(degrees=degrees, bin=best, bin_width_degrees=width, probability=probability)
+
+
+def _pixels_by_object(
+    where: np.ndarray, ids_at: np.ndarray, groups: list[list[int]], id_bound: int
+) -> list[np.ndarray]:
+    """The pixel indices ``where`` (ascending, of segment ids ``ids_at`` below ``id_bound``) of each object of
+    ``groups``, each ascending: one stable sort by object for the frame (a radix sort of 16-bit keys), not one
+    scan of every object pixel per object, which took 260 ms for 80 objects on a 2896 x 1448 frame."""
+    object_of = np.full(id_bound, len(groups), dtype=np.uint16 if len(groups) < 1 << 16 else np.int64)
+    for k, group in enumerate(groups):
+        object_of[group] = k
+    owner = object_of[ids_at]
+    bounds = np.cumsum(np.bincount(owner, minlength=len(groups) + 1))
+    return np.split(where[np.argsort(owner, kind="stable")], bounds[:-1])[: len(groups)]
 
 
 def _decoded_at(decode: Callable[..., np.ndarray], *args: Any) -> tuple[np.ndarray, float]:

@@ -157,3 +157,21 @@ def test_bad_frames_name_the_field(perceiver, mutate, objects, field):
     with pytest.raises(FieldError) as info:
         perceiver.perceive(frame, objects=objects)
     assert info.value.field == field
+
+
+def test_pixels_by_object_are_each_objects_pixels_in_ascending_order():
+    """One sort by object gives each object exactly its pixels, ascending, as a scan per object did; pixels of
+    segments in no object are left out."""
+    from service.pipeline import _pixels_by_object
+
+    rng = np.random.default_rng(3)
+    segments = rng.integers(0, 40, size=(60, 80))
+    where = np.flatnonzero(segments.ravel() != 0)
+    ids_at = segments.ravel()[where]
+    present = list(np.unique(ids_at))
+    shuffled = [int(i) for i in rng.permutation(present)]
+    groups = [shuffled[k : k + 5] for k in range(0, 30, 5)]  # 6 objects; the other segments in none
+    for group, at in zip(groups, _pixels_by_object(where, ids_at, groups, int(segments.max()) + 1), strict=True):
+        expected = where[np.isin(ids_at, group)]
+        assert np.array_equal(at, expected)
+    assert _pixels_by_object(where[:0], ids_at[:0], [], 1) == []
