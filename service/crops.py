@@ -101,6 +101,25 @@ def _resize(image: np.ndarray, interpolation: int) -> np.ndarray:
     return cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=interpolation)
 
 
+def _grey_crop(intensity: np.ndarray, box: tuple[int, int, int]) -> np.ndarray:
+    """The intensity channel (S, S) float32: the window's grey values / 255, area-resized (bilinear when enlarged)."""
+    grey = _window(intensity, box).astype(np.float32)
+    grey /= 255.0
+    return _resize(grey, cv2.INTER_AREA if box[2] > CROP_SIZE else cv2.INTER_LINEAR)
+
+
+def _depth_crop(z: np.ndarray, obj_win: np.ndarray, box: tuple[int, int, int], sample: tuple, out: np.ndarray) -> None:
+    """Writes the depth channel into ``out`` (S, S): at the sampled object pixels with a reading, z minus the
+    object's median z (metres); elsewhere ``out`` is left as it is (0)."""
+    z_win = _window(z.astype(np.float32, copy=False), box)
+    valid = obj_win & (z_win > 0)  # NaN (no reading) compares False
+    z_ref = float(np.median(z_win[valid])) if valid.any() else 0.0
+    if np.isfinite(z_ref):
+        np.subtract(z_win[sample], np.float32(z_ref), out=out, where=valid[sample])
+    else:  # depths beyond float32 (see depth_to_metres): no reference to subtract, the inputs stay non-finite
+        out[valid[sample]] = np.nan
+
+
 def _part_masks(seg_win: np.ndarray, obj_win: np.ndarray, ids: np.ndarray) -> np.ndarray:
     """(P, S, S) bool: each segment of ``ids`` where an area resize (``cv2.INTER_AREA``) of its 0/1 window mask is
     above 0, i.e. where it covers any window pixel of a crop pixel's area: every part stays visible, down to a
@@ -190,20 +209,13 @@ def crop_object(
 
     seg_win = _window(segments, box)
     obj_win = np.isin(seg_win, ids)
-    z_win = _window(z.astype(np.float32, copy=False), box)
-    valid = obj_win & (z_win > 0)  # NaN (no reading) compares False
-    z_ref = float(np.median(z_win[valid])) if valid.any() else 0.0
     obj_sampled = obj_win[sample]
 
-    interp_dense = cv2.INTER_AREA if side > CROP_SIZE else cv2.INTER_LINEAR
+    # Each channel's full-size window lives only while its channel is made: a frame-wide object's has millions
+    # of pixels.
     dense = np.zeros((5, CROP_SIZE, CROP_SIZE), dtype=np.float32)
-    grey = _window(intensity, box).astype(np.float32)
-    grey /= 255.0  # in place: a frame-wide object's window has millions of pixels
-    dense[0] = _resize(grey, interp_dense)
-    if np.isfinite(z_ref):
-        np.subtract(z_win[sample], np.float32(z_ref), out=dense[1], where=valid[sample])
-    else:  # depths beyond float32 (see depth_to_metres): no reference to subtract, the inputs stay non-finite
-        dense[1][valid[sample]] = np.nan
+    dense[0] = _grey_crop(intensity, box)
+    _depth_crop(z, obj_win, box, sample, out=dense[1])
     rows, cols = np.flatnonzero(obj_sampled.any(axis=1)), np.flatnonzero(obj_sampled.any(axis=0))
     if normals and rows.size:  # normals only inside the object's sampled extent: 0 elsewhere anyway
         r, c = slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
