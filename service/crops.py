@@ -125,51 +125,58 @@ def _part_masks(seg_win: np.ndarray, obj_win: np.ndarray, ids: np.ndarray) -> np
     above 0, i.e. where it covers any window pixel of a crop pixel's area: every part stays visible, down to a
     one-pixel segment. ``obj_win``: the window's pixels of any of ``ids``.
 
-    A window larger than the crop (up to ``_AREA_SPANS_MAX`` pixels), of at most 64 parts, is reduced for all its
-    parts at once: each part is one bit of a pixel's word, OR-ed over the window pixels that each crop pixel's area
-    takes (:func:`_area_spans`). The same masks as one resize a part (tests/test_crops.py), 1.0 ms instead of 2.8 for
-    13 parts of a 300-pixel window. Others (enlarged, very large or of very many parts) take one resize a part."""
-    if not CROP_SIZE < seg_win.shape[0] <= _AREA_SPANS_MAX or len(ids) > 64:
+    A window larger than the crop is reduced for many parts at once: each part is one bit of a pixel's word, OR-ed
+    over the window pixels that each crop pixel's area takes (:func:`_area_spans`). The same masks as one resize a
+    part (tests/test_crops.py): 1.0 ms instead of 2.8 for 13 parts of a 300-pixel window, and for a frame-wide
+    object's window of millions of pixels one byte a pixel for 8 parts, where one resize a part took 4 bytes a
+    pixel and tens of milliseconds a part."""
+    if seg_win.shape[0] <= CROP_SIZE:  # enlarged (or as large): one resize a part, of a small window
         return np.stack([_resize((seg_win == i).astype(np.float32), cv2.INTER_AREA) > 0 for i in ids])
-    word = next(
-        np.dtype(t) for t in (np.uint8, np.uint16, np.uint32, np.uint64) if np.dtype(t).itemsize * 8 >= len(ids)
-    )
-    inside = seg_win[obj_win]
-    if ids.max() < 1 << 16:  # each object pixel's bit, by a table over the ids (16-bit masks: always)
-        bit_of = np.zeros(int(ids.max()) + 1, dtype=word)
-        bit_of[ids] = np.left_shift(word.type(1), np.arange(len(ids), dtype=word))
-        pixel_bits = bit_of[inside]
-    else:
-        order = np.argsort(ids)
-        pixel_bits = np.left_shift(word.type(1), order[np.searchsorted(ids[order], inside)].astype(word))
     side = seg_win.shape[0]
-    width = -(-side * word.itemsize // 8) * 8 // word.itemsize  # columns padded to whole 8-byte groups
-    bits = np.zeros((side, width), dtype=word)
-    bits[:, :side][obj_win] = pixel_bits
     starts, shared = _area_spans(side)
-    for _ in range(2):  # rows, then columns (transposed), OR-ed 8 bytes at a time: 9x faster than by word
-        wide = bits.view(np.uint64)
-        reduced = np.bitwise_or.reduceat(wide, starts, axis=0)
-        reduced[shared] |= wide[starts[shared + 1]]
-        bits = np.ascontiguousarray(reduced.view(word)[:, :side].T)
-    return ((bits[None] >> np.arange(len(ids), dtype=word)[:, None, None]) & word.type(1)).astype(bool)
+    inside = seg_win[obj_win]
+    if ids.max() < 1 << 16:  # each object pixel's bit from a table over the segment ids (16-bit masks: always)
+        keys, key_of_pixel = ids, inside
+    else:  # ... over the parts, by each pixel's index in ids
+        order = np.argsort(ids)
+        keys, key_of_pixel = np.arange(len(ids)), order[np.searchsorted(ids[order], inside)]
+    # One word a window pixel, a bit a part: as narrow as the parts allow, bytes for windows over 1024 pixels.
+    per_word = 8 if side > 1024 else min(64, max(8, 1 << (len(ids) - 1).bit_length()))
+    word = np.dtype(f"uint{per_word}")
+    width = -(-side * word.itemsize // 8) * 8 // word.itemsize  # columns padded to whole 8-byte groups
+    out = np.empty((len(ids), CROP_SIZE, CROP_SIZE), dtype=bool)
+    for first in range(0, len(ids), per_word):
+        count = min(per_word, len(ids) - first)
+        bit_of = np.zeros(int(keys.max()) + 1, dtype=word)  # this word's parts' bits, 0 for the others
+        bit_of[keys[first : first + count]] = np.left_shift(word.type(1), np.arange(count, dtype=word))
+        bits = np.zeros((side, width), dtype=word)
+        bits[:, :side][obj_win] = bit_of[key_of_pixel]
+        for _ in range(2):  # rows, then columns (transposed), OR-ed 8 bytes at a time: 9x faster than by byte
+            wide = bits.view(np.uint64)
+            reduced = np.bitwise_or.reduceat(wide, starts, axis=0)
+            reduced[shared] |= wide[starts[shared + 1]]
+            bits = np.ascontiguousarray(reduced.view(word)[:, :side].T)
+        out[first : first + count] = (bits[None] >> np.arange(count, dtype=word)[:, None, None]) & word.type(1)
+    return out
 
 
-#: Largest window side whose area spans :func:`_area_spans` reads off an identity matrix (4 MB of float32).
-_AREA_SPANS_MAX = 1024
-
-
-@functools.lru_cache(maxsize=_AREA_SPANS_MAX)
+@functools.lru_cache(maxsize=4096)
 def _area_spans(side: int) -> tuple[np.ndarray, np.ndarray]:
     """Which pixels of a ``side``-pixel window axis (``side`` > CROP_SIZE) each crop pixel's area takes, as
-    ``cv2.resize`` with ``INTER_AREA`` weighs them (read off the resize of an identity matrix, so it is OpenCV's own
-    rule, its rounding included): (CROP_SIZE,) first window pixel of each crop pixel, and the crop pixels whose
-    area also takes the next one's first pixel (neighbouring areas share at most that one pixel)."""
-    weighs = cv2.resize(np.eye(side, dtype=np.float32), (CROP_SIZE, side), interpolation=cv2.INTER_AREA) > 0
-    starts = weighs.argmax(axis=0)
-    ends = side - 1 - weighs[::-1].argmax(axis=0)
-    contiguous = np.array_equal(weighs.sum(axis=0), ends - starts + 1)
-    if not (contiguous and starts[0] == 0 and ends[-1] == side - 1 and np.isin(ends[:-1] - starts[1:], (-1, 0)).all()):
+    ``cv2.resize`` with ``INTER_AREA`` weighs them: (CROP_SIZE,) first window pixel of each crop pixel, and the crop
+    pixels whose area also takes the next one's first pixel (neighbouring areas share at most that one pixel).
+
+    OpenCV's rule (``computeResizeAreaTab``), in the same double arithmetic: crop pixel ``d`` covers window
+    coordinates ``[d * scale, (d + 1) * scale)``; a pixel cut by either end counts when over 0.001 of it is inside.
+    tests/test_crops.py checks it against OpenCV's own resize of an identity matrix."""
+    scale = 1.0 / (CROP_SIZE / side)
+    lo = np.arange(CROP_SIZE) * scale
+    hi = lo + scale
+    last = np.minimum(np.floor(hi).astype(np.int64), side - 1)
+    first = np.minimum(np.ceil(lo).astype(np.int64), last)
+    starts = np.where(first - lo > 1e-3, first - 1, first)
+    ends = np.where(hi - last > 1e-3, last, last - 1)
+    if not (starts[0] == 0 and ends[-1] == side - 1 and np.isin(ends[:-1] - starts[1:], (-1, 0)).all()):
         raise RuntimeError(f"cv2.INTER_AREA's areas for a {side}-pixel window are not consecutive spans")
     return starts, np.flatnonzero(ends[:-1] == starts[1:])
 

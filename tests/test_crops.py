@@ -159,11 +159,15 @@ def test_part_masks_equal_one_area_resize_a_part():
         assert ours.dtype == bool and np.array_equal(ours, _one_resize_a_part(seg, ids)), (side, len(ids))
 
 
-def test_every_window_side_of_the_one_pass_masks_has_consecutive_areas():
-    """OpenCV's INTER_AREA areas are consecutive spans, neighbours sharing at most one pixel, for every window side
-    the one-pass part masks take (else :func:`service.crops._area_spans` raises)."""
-    from service.crops import _AREA_SPANS_MAX, _area_spans
+def test_area_spans_are_those_of_opencvs_own_area_resize():
+    """The spans :func:`service.crops._area_spans` computes by OpenCV's rule are the pixels OpenCV's INTER_AREA
+    resize weighs (read off its resize of an identity matrix), for window sides from 97 to 1100 and large ones."""
+    from service.crops import _area_spans
 
-    for side in range(CROP_SIZE + 1, _AREA_SPANS_MAX + 1):
+    for side in [*range(CROP_SIZE + 1, 1101), 1500, 2048, 2458, 2896, 3476]:
+        weighs = cv2.resize(np.eye(side, dtype=np.float32), (CROP_SIZE, side), interpolation=cv2.INTER_AREA) > 0
         starts, shared = _area_spans(side)
-        assert starts[0] == 0 and np.all(np.diff(starts) > 0) and shared.size <= CROP_SIZE - 1
+        ends = side - 1 - weighs[::-1].argmax(axis=0)
+        assert np.array_equal(starts, weighs.argmax(axis=0)), side
+        assert np.array_equal(weighs.sum(axis=0), ends - starts + 1), side
+        assert np.array_equal(shared, np.flatnonzero(ends[:-1] == starts[1:])), side
