@@ -7,8 +7,8 @@ alternating, so each pair of requests meets the same state of the host. It print
 the median of the paired differences (new - base, milliseconds) with the share of pairs in which new was
 faster.
 
-Each request is a frame's rgb and depth (and its ``NAME.segments.png`` with ``--masks``; else mask-free; each
-image ``NAME.KEY.npy`` instead where the frame has one)
+Each request is a frame's rgb and depth (and its segments with ``--masks``; else mask-free), each image the file
+the frame folder layout finds (``service.frame_folders``: ``NAME.KEY.png``, else ``.jpg`` or ``.npy``)
 decoded, perceived and answered by ``Perceiver.perceive_async`` over a pool of two threads, as the HTTP
 service runs it, without HTTP (``--driver sync``: ``Perceiver.perceive`` in the calling thread).
 
@@ -22,7 +22,6 @@ service runs it, without HTTP (``--driver sync``: ``Perceiver.perceive`` in the 
 from __future__ import annotations
 
 import argparse
-import json
 import subprocess
 import sys
 import time
@@ -43,6 +42,7 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
     import asyncio
     from concurrent.futures import ThreadPoolExecutor
 
+    from service.frame_folders import FrameFiles, load_options
     from service.model import PartModel
     from service.options import parse_options
     from service.pipeline import EncodedFrame, Perceiver, Prediction
@@ -52,12 +52,12 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
     loop = asyncio.new_event_loop()
 
     def encoded(prefix: str) -> EncodedFrame:
-        files = {k: _image_file(prefix, k) for k in ("rgb", "depth", "segments")}
-        options = json.loads(Path(f"{prefix}.json").read_text()) if Path(f"{prefix}.json").is_file() else {}
-        segments = files["segments"].read_bytes() if masks and files["segments"].is_file() else None
+        files = FrameFiles(Path(prefix).parent, Path(prefix).name)
+        options = load_options(files)
+        segments = files.segments.read_bytes() if masks and files.segments.is_file() else None
         if segments is None:
             options.pop("objects", None)
-        return EncodedFrame(files["rgb"].read_bytes(), files["depth"].read_bytes(), segments, parse_options(options))
+        return EncodedFrame(files.rgb.read_bytes(), files.depth.read_bytes(), segments, parse_options(options))
 
     async def offload(fn, *args):
         return await loop.run_in_executor(pool, fn, *args)
@@ -75,12 +75,6 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
         else:
             loop.run_until_complete(perceiver.perceive_async(frame, predict, offload))
         print(f"{(time.perf_counter() - t0) * 1000:.3f}", flush=True)
-
-
-def _image_file(prefix: str, key: str) -> Path:
-    """``PREFIX.KEY.npy`` where the frame has one (a robot driver's raw arrays), else ``PREFIX.KEY.png``."""
-    npy = Path(f"{prefix}.{key}.npy")
-    return npy if npy.is_file() else Path(f"{prefix}.{key}.png")
 
 
 def main() -> None:
