@@ -97,6 +97,30 @@ def test_an_l_of_two_boxes_meeting_concavely_is_two_parts_of_one_object():
     assert correct / total > 0.9
 
 
+#: A box lying on a larger box, seen from 0.9 m up at 45 degrees, as the mOSD tabletop frames show them.
+STACK = [((-0.2, 0.9, 0.0), (0.2, 1.2, 0.12)), ((-0.1, 0.95, 0.12), (0.12, 1.15, 0.22))]
+#: The same lower box with a board 4 cm thick standing on it, edge on to the camera (a chair's back on its seat).
+BOARD_ON_BOX = [STACK[0], ((-0.06, 1.0, 0.12), (0.06, 1.04, 0.3))]
+
+
+@pytest.mark.parametrize("gap_m", [0.03, 0.0])
+def test_a_box_lying_on_a_box_is_two_objects_by_the_stacking_rule(gap_m):
+    depth, which = render(STACK, camera(height=0.9, tilt_deg=45))
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(stack_gap_m=gap_m))
+    scores = score_objects(object_ids(seg.segments, seg.objects), which)
+    # The part cut separates the boxes either way; the stacking rule (off at 0) makes them two objects.
+    assert (scores.found, scores.predicted) == ((2, 2) if gap_m else (1, 1)), scores.summary()
+
+
+@pytest.mark.parametrize("min_width_m", [0.05, 0.03])
+def test_a_thin_board_standing_on_a_box_stays_one_object_with_it(min_width_m):
+    depth, which = render(BOARD_ON_BOX, camera(height=0.9, tilt_deg=45))
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(stack_min_width_m=min_width_m))
+    scores = score_objects(object_ids(seg.segments, seg.objects), which)
+    # Its footprint is 4 cm wide: one object with the box by default, split off when 3 cm is wide enough.
+    assert scores.predicted == (1 if min_width_m > 0.04 else 2), scores.summary()
+
+
 def test_objects_apart_are_separate_and_a_tilted_camera_at_any_height_finds_the_floor():
     boxes = [BOX, ((0.5, 1.6, 0.0), (0.8, 1.9, 0.25))]
     depth, which = render(boxes, cam=camera(height=0.6, tilt_deg=15.0, yaw_deg=10.0))
@@ -397,6 +421,24 @@ def test_on_real_mosd_frames_the_table_is_support_and_most_objects_are_found():
         s = score_objects(object_ids(seg.segments, seg.objects), objects)
         total = s if total is None else total + s
     assert total.recall >= 0.7 and total.precision >= 0.6, total.summary()
+
+
+#: Real mOSD frames of objects stacked on each other: a box on a box, a can on a can.
+MOSD_STACKS = [f"mosd-learn{k}" for k in (17, 19, 25, 41, 42)]
+
+
+def test_on_real_mosd_frames_objects_stacked_on_each_other_are_found_apart():
+    found = {}
+    for params in (SegmenterParams(), SegmenterParams(stack_gap_m=0.0)):
+        total = None
+        for name in MOSD_STACKS:
+            z, intr, truth = _real_frame(name)
+            seg = segment_frame(z, intr, params)
+            s = score_objects(object_ids(seg.segments, seg.objects), np.where(truth >= 2, truth, 0).astype(np.int32))
+            total = s if total is None else total + s
+        found[params.stack_gap_m] = total
+    with_rule, without = found[SegmenterParams().stack_gap_m], found[0.0]
+    assert without.found <= 5 and with_rule.found == with_rule.truth == 10, (with_rule.summary(), without.summary())
 
 
 @pytest.mark.parametrize("gap_m", [0.03, 0.0])

@@ -88,7 +88,7 @@ def segment_frame(
     trees = default_trees() if merge is None else merge
     n_objects, objects = merge_objects(grid, objects, n_objects, planes, trees, params.merge_min_probability)
     lap("merge")
-    patch_segments, object_ids = split_parts(grid, objects, n_objects, params)
+    patch_segments, object_ids = split_parts(grid, objects, n_objects, params, planes[0] if planes else None)
     lap("parts")
     segments = _to_pixels(patch_segments, grid, z, params.patch_px)
     if params.pixel_plane_distance_factor > 0:

@@ -156,6 +156,20 @@ class SegmenterParams:
     min_part_px: int = 150
     #: ... and so do strips thinner than this on average (pixels area over the longer side of their box).
     min_part_thickness_px: float = 8.0
+    #: Stacked objects (``service.segmentation.stacks``): a part of at least ``stack_min_part_px`` pixels is an object
+    #: of its own when it stands on a neighbouring part's flat top (meets it within ``stack_gap_m`` of that top's
+    #: height; 0 = off) with a top of its own ``stack_min_rise_m`` higher, at least ``stack_min_top_px`` pixels and
+    #: ``stack_min_top_share`` of its pixels facing up (within ``stack_up_deg`` of the ground's normal; the lower top
+    #: needs as many pixels), a footprint at least ``stack_min_width_m`` wide and ``stack_min_over_share`` of its top
+    #: over the lower part's footprint: a box on a box, a can on a can.
+    stack_gap_m: float = 0.03
+    stack_min_part_px: int = 1000
+    stack_min_top_px: int = 300
+    stack_min_top_share: float = 0.1
+    stack_min_rise_m: float = 0.03
+    stack_up_deg: float = 25.0
+    stack_min_width_m: float = 0.05
+    stack_min_over_share: float = 0.5
     #: Bounds: at most this many parts per object and segments per frame (smallest merged/dropped first).
     max_parts_per_object: int = 24
     max_segments: int = 256

@@ -19,6 +19,8 @@ import numpy as np
 from service.segmentation.graph import border_lengths, components
 from service.segmentation.params import SegmenterParams
 from service.segmentation.patches import PatchGrid, patch_normals
+from service.segmentation.planes import Plane
+from service.segmentation.stacks import split_stacks
 
 
 def concave_links(
@@ -57,9 +59,10 @@ def _take(s: slice, axis: int) -> tuple[slice, slice]:
 
 
 def split_parts(
-    grid: PatchGrid, objects: np.ndarray, n_objects: int, params: SegmenterParams
+    grid: PatchGrid, objects: np.ndarray, n_objects: int, params: SegmenterParams, ground: Plane | None = None
 ) -> tuple[np.ndarray, list[list[int]]]:
-    """Part (segment) id per patch, (R, C) int32 (0 = none), and each object's segment ids.
+    """Part (segment) id per patch, (R, C) int32 (0 = none), and each object's segment ids; parts stacked on
+    each other's flat tops above the ``ground`` plane become objects of their own (``stacks``).
 
     Segment ids run 1..N object by object; at most ``max_parts_per_object`` in an object (``_merge_small``) and
     ``max_segments`` in all: beyond that the parts of the smallest objects are merged into one segment each, and
@@ -90,8 +93,21 @@ def split_parts(
     borders = border_lengths(pieces, same_h, same_v)
     root = _merge_small(sizes, owner, borders, thin, params)
     pieces = root[pieces]
+    owner, n_objects = split_stacks(
+        pieces,
+        owner,
+        n_objects,
+        _root_borders(borders, root),
+        (link_h, link_v),
+        points,
+        normals,
+        has_normal,
+        counts,
+        ground,
+        params,
+    )
 
-    object_pixels = np.bincount(objects.ravel(), weights=counts.ravel(), minlength=n_objects + 1)
+    object_pixels = np.bincount(owner[pieces].ravel(), weights=counts.ravel(), minlength=n_objects + 1)
     parts_of = {k: [] for k in range(1, n_objects + 1)}
     for piece in np.flatnonzero(root == np.arange(len(root)))[1:]:
         parts_of[int(owner[piece])].append(int(piece))
@@ -116,6 +132,17 @@ def split_parts(
         objects_out.append(ids)
     out[r0:r1, c0:c1] = mapping[pieces]
     return out, objects_out
+
+
+def _root_borders(borders: dict[tuple[int, int], int], root: np.ndarray) -> dict[tuple[int, int], int]:
+    """The border lengths between the pieces after merging (``root``: each piece's), from those before."""
+    merged: dict[tuple[int, int], int] = {}
+    for (a, b), length in borders.items():
+        ra, rb = int(root[a]), int(root[b])
+        if ra != rb:
+            key = (min(ra, rb), max(ra, rb))
+            merged[key] = merged.get(key, 0) + length
+    return merged
 
 
 def _merge_small(
