@@ -22,7 +22,10 @@ the same frames, built into ``benchmarks/pcl/build/`` with g++ and pkg-config wh
 source; without PCL (Debian: ``apt-get install -y libpcl-dev``) that part is skipped with a message. Its
 times are measured inside the harness (no file I/O), single-threaded.
 
-Run: ``python benchmarks/bench_segmentation.py [--runs 5] [--renders 3] [--no-pcl] [--pcl-runs 1]``
+Ours runs with the segmenter parameters of ``--model`` (default: the shipped model, whose metadata holds the
+ones the service segments with; ``--model none``: the defaults of ``SegmenterParams``).
+
+Run: ``python benchmarks/bench_segmentation.py [--runs 5] [--renders 3] [--no-pcl] [--pcl-runs 1] [--model M]``
 """
 
 from __future__ import annotations
@@ -45,9 +48,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from pcl_harness import build_harness  # noqa: E402  (benchmarks/, the script's own folder)
 
 from service.camera import Intrinsics, back_project  # noqa: E402
+from service.model import PartModel  # noqa: E402
 from service.segmentation import SegmenterParams, segment_frame  # noqa: E402
 from service.segmentation.scoring import ObjectScores, object_ids, part_accuracy, score_objects  # noqa: E402
 
+SHIPPED = Path(__file__).resolve().parents[1] / "models" / "part-perception.onnx"
 REAL_DIR = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
 HARNESS_DIR = Path(__file__).resolve().parent / "pcl"
 HARNESS_SRC = HARNESS_DIR / "segmentation_harness.cpp"
@@ -161,9 +166,14 @@ def main() -> None:
     parser.add_argument("--renders", type=int, default=3, help="rendered scenes per class (0 = none)")
     parser.add_argument("--no-pcl", action="store_true", help="skip PCL")
     parser.add_argument("--pcl-runs", type=int, default=1, help="timed runs of PCL per frame")
+    parser.add_argument("--model", default=str(SHIPPED), help="take the segmenter's parameters from it ('none')")
     args = parser.parse_args()
     cv2.setNumThreads(1)
-    params = SegmenterParams()
+    if args.model == "none":
+        params = SegmenterParams()
+    else:
+        params = SegmenterParams.from_dict(PartModel(args.model).metadata.segmenter)
+    print(f"segmenter parameters: {'the defaults' if args.model == 'none' else args.model}")
 
     frames = real_frames()
     renders = rendered_frames(args.renders) if args.renders else []

@@ -169,7 +169,7 @@ class SegmenterParams:
     stack_min_rise_m: float = 0.03
     stack_up_deg: float = 25.0
     stack_min_width_m: float = 0.05
-    stack_min_over_share: float = 0.5
+    stack_min_over_share: float = 0.3
     #: Bounds: at most this many parts per object and segments per frame (smallest merged/dropped first).
     max_parts_per_object: int = 24
     max_segments: int = 256

@@ -23,7 +23,9 @@ when their normal lies within ``stack_up_deg`` of the ground's:
 - its top lies over the lower part: at least ``stack_min_over_share`` of its pixels facing up lie within the
   lower part's footprint (the convex hull of its patch centroids on the ground) grown by ``stack_gap_m``. A tall
   box right behind a low one, both on the floor (an L), looks from the front as if it stood on the low one,
-  but its top lies beyond the low one's footprint.
+  but its top lies beyond the low one's footprint (under a sixth of it within). The lower part's footprint is
+  what is seen of it, and it stops where the upper part hides it: a can on a can of the same size shows about
+  half of the upper top over it, hence a share well under one half.
 
 Those links are cut. The parts of at least ``stack_min_part_px`` then group by their other borders; smaller
 parts go with the neighbouring large part they share the longest border with.
