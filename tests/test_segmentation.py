@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -427,9 +428,18 @@ def test_on_real_mosd_frames_the_table_is_support_and_most_objects_are_found():
 MOSD_STACKS = [f"mosd-learn{k}" for k in (17, 19, 25, 41, 42)]
 
 
-def test_on_real_mosd_frames_objects_stacked_on_each_other_are_found_apart():
+@pytest.mark.parametrize("source", ["defaults", "shipped model"])
+def test_on_real_mosd_frames_objects_stacked_on_each_other_are_found_apart(source):
+    """Boxes on boxes and cans on cans (in learn19 the lower box shows on both sides of the upper one: two parts
+    of one lower object), with the defaults and with the parameters the shipped model's service segments with."""
+    from service.model import PartModel
+
+    shipped = Path(__file__).resolve().parents[1] / "models" / "part-perception.onnx"
+    base = (
+        SegmenterParams() if source == "defaults" else SegmenterParams.from_dict(PartModel(shipped).metadata.segmenter)
+    )
     found = {}
-    for params in (SegmenterParams(), SegmenterParams(stack_gap_m=0.0)):
+    for params in (base, dataclasses.replace(base, stack_gap_m=0.0)):
         total = None
         for name in MOSD_STACKS:
             z, intr, truth = _real_frame(name)
@@ -437,7 +447,7 @@ def test_on_real_mosd_frames_objects_stacked_on_each_other_are_found_apart():
             s = score_objects(object_ids(seg.segments, seg.objects), np.where(truth >= 2, truth, 0).astype(np.int32))
             total = s if total is None else total + s
         found[params.stack_gap_m] = total
-    with_rule, without = found[SegmenterParams().stack_gap_m], found[0.0]
+    with_rule, without = found[base.stack_gap_m], found[0.0]
     assert without.found <= 5 and with_rule.found == with_rule.truth == 10, (with_rule.summary(), without.summary())
 
 
@@ -473,8 +483,6 @@ def test_a_rendered_box_chair_is_one_object_cut_into_its_parts():
 
 
 def test_docs_give_every_parameter_with_its_default():
-    import dataclasses
-
     text = (Path(__file__).resolve().parents[1] / "docs" / "conventions.md").read_text()
     section = " ".join(text[text.index("## Bottom-up segmenter") :].split())
     for f in dataclasses.fields(SegmenterParams):

@@ -27,6 +27,8 @@ when their normal lies within ``stack_up_deg`` of the ground's:
   what is seen of it, and it stops where the upper part hides it: a can on a can of the same size shows about
   half of the upper top over it, hence a share well under one half.
 
+A part may stand on several neighbouring parts whose tops lie within ``stack_gap_m`` of each other (a box on a
+larger box whose visible top shows on both sides of it): those are taken as one lower part, and stay one object.
 Those links are cut. The parts of at least ``stack_min_part_px`` then group by their other borders; smaller
 parts go with the neighbouring large part they share the longest border with.
 """
@@ -88,17 +90,23 @@ def split_stacks(
     )
     height = ground.distance(points)
     shape = {k: _Shape.of(patches[k], height, facing_up, points, counts, up) for k in patches}
-    cut = set()
+    neighbours: dict[int, set[int]] = {}
     for a, b in pairs:
-        for upper, lower in ((a, b), (b, a)):
-            if _stands_on(shape[upper], shape[lower], params) and _meets_at(
-                pieces, links, points, height, counts, upper, lower, shape[lower].top, params
+        neighbours.setdefault(a, set()).add(b)
+        neighbours.setdefault(b, set()).add(a)
+    cut, levels = set(), []
+    for upper in sorted(neighbours):
+        for level in _levels(neighbours[upper], shape, params.stack_gap_m):
+            lower = _Shape.union([shape[k] for k in level])
+            if _stands_on(shape[upper], lower, params) and _meets_at(
+                pieces, links, points, height, counts, upper, level, lower.top, params
             ):
-                cut.add((a, b))
+                cut |= {(min(upper, k), max(upper, k)) for k in level}
+                levels.append(level)
     if not cut:
         return owner, n_objects
     for obj in sorted({int(owner[a]) for a, _ in cut}):
-        groups = _groups(obj, owner, big, sizes, borders, cut)
+        groups = _groups(obj, owner, big, sizes, borders, cut, levels)
         for group in groups[1:]:  # the largest keeps the object's id
             n_objects += 1
             owner[group] = n_objects
@@ -118,6 +126,24 @@ class _Shape:
     hull: np.ndarray  # (K, 2) its footprint's convex hull, counter-clockwise
     top_at: np.ndarray  # (T, 2) where its patches facing up lie on the ground
     top_weights: np.ndarray  # (T,) their pixels
+
+    @classmethod
+    def union(cls, shapes: list[_Shape]) -> _Shape:
+        """Several parts seen as one: the parts an upper part stands on at one height, each side of it."""
+        if len(shapes) == 1:
+            return shapes[0]
+        tops = [s for s in shapes if s.top is not None]
+        return cls(
+            pixels=sum(s.pixels for s in shapes),
+            low=min(s.low for s in shapes),
+            high=max(s.high for s in shapes),
+            top=float(np.average([s.top for s in tops], weights=[s.top_px for s in tops])) if tops else None,
+            top_px=sum(s.top_px for s in shapes),
+            width=max(s.width for s in shapes),
+            hull=cv2.convexHull(np.concatenate([s.hull for s in shapes]), clockwise=False).reshape(-1, 2),
+            top_at=np.concatenate([s.top_at for s in shapes]),
+            top_weights=np.concatenate([s.top_weights for s in shapes]),
+        )
 
     @classmethod
     def of(cls, at: np.ndarray, height: np.ndarray, facing_up: np.ndarray, points: np.ndarray, counts, up) -> _Shape:
@@ -175,6 +201,19 @@ def _stands_on(upper: _Shape, lower: _Shape, params: SegmenterParams) -> bool:
     )
 
 
+def _levels(candidates: set[int], shape: dict[int, _Shape], gap: float) -> list[list[int]]:
+    """The parts of ``candidates`` with a top, in groups whose tops lie within ``gap`` of the group's lowest top
+    (lowest first): what one part may stand on at one height, e.g. a lower box seen on both sides of it."""
+    tops = sorted((shape[k].top, k) for k in candidates if shape[k].top is not None)
+    levels: list[list[int]] = []
+    for top, k in tops:
+        if levels and top - shape[levels[-1][0]].top <= gap:
+            levels[-1].append(k)
+        else:
+            levels.append([k])
+    return levels
+
+
 def _meets_at(
     pieces: np.ndarray,
     links: tuple[np.ndarray, np.ndarray],
@@ -182,14 +221,15 @@ def _meets_at(
     height: np.ndarray,
     counts: np.ndarray,
     upper: int,
-    lower: int,
+    lower: list[int],
     top: float,
     params: SegmenterParams,
 ) -> bool:
-    """Whether the median height of ``upper``'s patches linked to ``lower``'s lies within ``stack_gap_m`` of
-    ``top`` (metres above the ground), or up to ``convexity_stride_patches`` median link lengths more above it."""
+    """Whether the median height of ``upper``'s patches linked to those of the parts ``lower`` lies within
+    ``stack_gap_m`` of ``top`` (metres above the ground), or up to ``convexity_stride_patches`` median link lengths
+    more above it."""
     link_h, link_v = links
-    is_upper, is_lower = pieces == upper, pieces == lower
+    is_upper, is_lower = pieces == upper, np.isin(pieces, lower)
     heights, lengths = [], []
     for link, a, b in (
         (link_h, np.s_[:, :-1], np.s_[:, 1:]),
@@ -214,10 +254,11 @@ def _groups(
     sizes: np.ndarray,
     borders: dict[tuple[int, int], int],
     cut: set[tuple[int, int]],
+    levels: list[list[int]],
 ) -> list[np.ndarray]:
     """The parts of object ``obj`` in groups, largest group (in pixels) first: large parts joined by their borders
-    that are not ``cut``, each small part with the large neighbour it shares the longest border with (else with the
-    largest group)."""
+    that are not ``cut`` and with the parts of their ``levels`` (what one part stands on), each small part with the
+    large neighbour it shares the longest border with (else with the largest group)."""
     parts = set(np.flatnonzero(owner == obj).tolist())
     parent = {k: k for k in parts if big[k]}
 
@@ -227,8 +268,9 @@ def _groups(
             k = parent[k]
         return k
 
-    for a, b in borders:
-        if a in parent and b in parent and (a, b) not in cut:
+    joined = [(a, b) for a, b in borders if (a, b) not in cut] + [(level[0], k) for level in levels for k in level[1:]]
+    for a, b in joined:
+        if a in parent and b in parent:
             parent[find(a)] = find(b)
     group_of = {k: find(k) for k in parent}
     best: dict[int, tuple[int, int]] = {}  # small part -> (border length, large neighbour)
