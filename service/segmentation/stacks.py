@@ -27,10 +27,10 @@ when their normal lies within ``stack_up_deg`` of the ground's:
   what is seen of it, and it stops where the upper part hides it: a can on a can of the same size shows about
   half of the upper top over it, hence a share well under one half.
 
-A part may stand on several neighbouring parts whose tops lie within ``stack_gap_m`` of each other (a box on a
-larger box whose visible top shows on both sides of it): those are taken as one lower part, and stay one object.
-Those links are cut. The parts of at least ``stack_min_part_px`` then group by their other borders; smaller
-parts go with the neighbouring large part they share the longest border with.
+Those links are cut. A part may stand on several neighbouring parts whose tops lie within ``stack_gap_m`` of each
+other (a box on a larger box whose visible top shows on both sides of it): they are judged as one lower part, and
+stay one object. The parts of at least ``stack_min_part_px`` then group by their other borders; smaller parts go
+with the neighbouring large part they share the longest border with.
 """
 
 from __future__ import annotations
