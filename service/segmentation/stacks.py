@@ -89,7 +89,10 @@ def split_stacks(
         zip(involved.tolist(), np.split(at[order], np.searchsorted(label[order], involved[1:])), strict=True)
     )
     height = ground.distance(points)
-    shape = {k: _Shape.of(patches[k], height, facing_up, points, counts, up) for k in patches}
+    # Flat copies, once: the grids are views into the frame's, and flattening a view copies all of it.
+    flat = (height.ravel(), facing_up.ravel(), points.reshape(-1, 3), counts.ravel())
+    basis = _ground_axes(up)
+    shape = {k: _Shape.of(patches[k], *flat, basis) for k in patches}
     neighbours: dict[int, set[int]] = {}
     for a, b in pairs:
         neighbours.setdefault(a, set()).add(b)
@@ -99,7 +102,11 @@ def split_stacks(
         for level in _levels(neighbours[upper], shape, params.stack_gap_m):
             lower = _Shape.union([shape[k] for k in level])
             if _stands_on(shape[upper], lower, params) and _meets_at(
-                pieces, links, points, height, counts, upper, level, lower.top, params
+                *_within(_box([patches[k] for k in (upper, *level)], pieces.shape[1]), pieces, links, points, height),
+                upper,
+                level,
+                lower.top,
+                params,
             ):
                 cut |= {(min(upper, k), max(upper, k)) for k in level}
                 levels.append(level)
@@ -146,11 +153,12 @@ class _Shape:
         )
 
     @classmethod
-    def of(cls, at: np.ndarray, height: np.ndarray, facing_up: np.ndarray, points: np.ndarray, counts, up) -> _Shape:
-        """The shape of the part whose patches (with pixels) are at the flat indices ``at`` of the (R, C) grids."""
-        heights, weights = height.ravel()[at], counts.ravel()[at]
-        up_mask = facing_up.ravel()[at]
-        on_ground = _on_ground(points.reshape(-1, 3)[at], heights, up)
+    def of(cls, at: np.ndarray, height: np.ndarray, facing_up: np.ndarray, points: np.ndarray, counts, basis) -> _Shape:
+        """The shape of the part whose patches (with pixels) are at the indices ``at`` of the flattened (R, C) grids
+        ``height``, ``facing_up``, ``counts`` and (R * C, 3) ``points``; ``basis``: :func:`_ground_axes`."""
+        heights, weights = height[at], counts[at]
+        up_mask = facing_up[at]
+        on_ground = (points[at] @ basis).astype(np.float32)  # where the patches lie on the ground
         hull = cv2.convexHull(on_ground, clockwise=False).reshape(-1, 2)
         low, high = np.percentile(heights, (5, 95))
         return cls(
@@ -166,13 +174,12 @@ class _Shape:
         )
 
 
-def _on_ground(points: np.ndarray, heights: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """(N, 2) float32 coordinates (metres) of ``points`` (N, 3, camera frame) dropped onto the ground, in a frame
-    of two axes of the ground plane fixed by its normal ``up``."""
-    axis = np.cross(up, np.float32([1, 0, 0]) if abs(up[0]) < 0.9 else np.float32([0, 1, 0]))
-    axis /= np.linalg.norm(axis)
-    dropped = points - np.outer(heights, up)
-    return np.stack([dropped @ axis, dropped @ np.cross(up, axis)], axis=1).astype(np.float32)
+def _ground_axes(up: np.ndarray) -> np.ndarray:
+    """(3, 2) float32: two unit axes of the ground plane (camera frame) fixed by its normal ``up``; a point's
+    coordinates on the ground (metres, the point dropped along ``up``) are ``point @ axes``."""
+    first = np.cross(up, np.float32([1, 0, 0]) if abs(up[0]) < 0.9 else np.float32([0, 1, 0]))
+    first /= np.linalg.norm(first)
+    return np.stack([first, np.cross(up, first)], axis=1).astype(np.float32)
 
 
 def _share_over(upper: _Shape, lower: _Shape, margin: float) -> float:
@@ -214,12 +221,25 @@ def _levels(candidates: set[int], shape: dict[int, _Shape], gap: float) -> list[
     return levels
 
 
+def _box(indices: list[np.ndarray], width: int) -> tuple[slice, slice]:
+    """The rows and columns of the grid (``width`` columns) that hold the flat patch ``indices``."""
+    rows, cols = np.divmod(np.concatenate(indices), width)
+    return slice(int(rows.min()), int(rows.max()) + 1), slice(int(cols.min()), int(cols.max()) + 1)
+
+
+def _within(box: tuple[slice, slice], pieces, links, points, height) -> tuple:
+    """``pieces``, ``links`` (horizontal, vertical), ``points`` and ``height`` cut to the grid ``box``."""
+    rows, cols = box
+    link_h, link_v = links
+    inner = (link_h[rows, cols.start : cols.stop - 1], link_v[rows.start : rows.stop - 1, cols])
+    return pieces[box], inner, points[box], height[box]
+
+
 def _meets_at(
     pieces: np.ndarray,
     links: tuple[np.ndarray, np.ndarray],
     points: np.ndarray,
     height: np.ndarray,
-    counts: np.ndarray,
     upper: int,
     lower: list[int],
     top: float,
