@@ -70,7 +70,7 @@ def split_stacks(
     owner = owner.copy()
     sizes = np.bincount(pieces.ravel(), weights=counts.ravel(), minlength=len(owner))
     big = sizes >= params.stack_min_part_px
-    pairs = [(a, b) for a, b in borders if owner[a] == owner[b] and big[a] and big[b]]
+    pairs = [(a, b) for a, b in borders if big[a] and big[b]]  # borders join parts of one object only
     if not pairs:
         return owner, n_objects
     up = np.asarray(ground.normal, dtype=np.float32)
@@ -112,8 +112,11 @@ def split_stacks(
                 levels.append(level)
     if not cut:
         return owner, n_objects
+    borders_of: dict[int, dict[tuple[int, int], int]] = {}  # each object's borders, gathered once
+    for pair, length in borders.items():
+        borders_of.setdefault(int(owner[pair[0]]), {})[pair] = length
     for obj in sorted({int(owner[a]) for a, _ in cut}):
-        groups = _groups(obj, owner, big, sizes, borders, cut, levels)
+        groups = _groups(obj, owner, big, sizes, borders_of[obj], cut, levels)
         for group in groups[1:]:  # the largest keeps the object's id
             n_objects += 1
             owner[group] = n_objects
@@ -277,8 +280,8 @@ def _groups(
     levels: list[list[int]],
 ) -> list[np.ndarray]:
     """The parts of object ``obj`` in groups, largest group (in pixels) first: large parts joined by their borders
-    that are not ``cut`` and with the parts of their ``levels`` (what one part stands on), each small part with the
-    large neighbour it shares the longest border with (else with the largest group)."""
+    (``borders``: the object's own) that are not ``cut`` and with the parts of their ``levels`` (what one part stands
+    on), each small part with the large neighbour it shares the longest border with (else with the largest group)."""
     parts = set(np.flatnonzero(owner == obj).tolist())
     parent = {k: k for k in parts if big[k]}
 
@@ -296,7 +299,7 @@ def _groups(
     best: dict[int, tuple[int, int]] = {}  # small part -> (border length, large neighbour)
     for (a, b), length in borders.items():
         for small, large in ((a, b), (b, a)):
-            if small in parts and not big[small] and large in group_of and length > best.get(small, (0, 0))[0]:
+            if not big[small] and large in group_of and length > best.get(small, (0, 0))[0]:
                 best[small] = (length, large)
     largest = max(set(group_of.values()), key=lambda r: (sum(sizes[k] for k in group_of if group_of[k] == r), -r))
     for k in parts - set(group_of):  # the small parts
