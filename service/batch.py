@@ -53,6 +53,7 @@ from service.frame_folders import (
     load_truth,
 )
 from service.imaging import MAX_PIXELS, decode_intensity, decode_segments
+from service.model import SHIPPED_MODEL
 from service.results import PerceptionResponse
 from service.visualize import write_overlay
 
@@ -327,7 +328,10 @@ def main(
     url: Annotated[list[str] | None, typer.Option("--url", help="Service root URL; repeat for several.")] = None,
     concurrency: Annotated[int, typer.Option(min=1, help="Frames in flight at once.")] = 4,
     offline: Annotated[bool, typer.Option(help="Run the pipeline in-process instead of over HTTP.")] = False,
-    model: Annotated[Path | None, typer.Option(help="ONNX model file for --offline.")] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option(help=f"ONNX model file for --offline and --engine ray (default: the shipped {SHIPPED_MODEL})."),
+    ] = None,
     visualize: Annotated[Path | None, typer.Option(help="Folder for per-frame overlay PNGs.")] = None,
     report: Annotated[Path | None, typer.Option(help="Write the summary and accuracy report as JSON here.")] = None,
     timeout: Annotated[float, typer.Option(help="Seconds per connect/read of one request.")] = DEFAULT_TIMEOUT_S,
@@ -343,11 +347,15 @@ def main(
 ) -> None:
     """Perceive every frame of INPUTS and write one JSON line per frame to --out."""
     console = Console(stderr=True)
+    if model is None and (offline or engine == "ray"):
+        if not SHIPPED_MODEL.is_file():
+            raise typer.BadParameter(f"--model: no PATH given and the shipped {SHIPPED_MODEL} is not here")
+        model = SHIPPED_MODEL
     if engine == "ray":
         from service.ray_batch import main_ray
 
-        if url or offline or model is None:
-            raise typer.BadParameter("--engine ray runs the pipeline in Ray actors: give --model PATH, no --url")
+        if url or offline:
+            raise typer.BadParameter("--engine ray runs the pipeline in Ray actors: no --url, no --offline")
         summary, accuracy = main_ray(inputs, out, model, address, actors, output_format, console, progress)
         return _finish(summary, accuracy, out, report, console)
     if engine != "local" or output_format != "jsonl" or len(inputs) != 1:
@@ -355,8 +363,6 @@ def main(
     input_dir = Path(inputs[0])
     if offline == bool(url):
         raise typer.BadParameter("give --url (one or more) or --offline, not both")
-    if offline and model is None:
-        raise typer.BadParameter("--offline needs --model PATH")
     try:
         frames = list_frames(input_dir)
     except NotADirectoryError as exc:

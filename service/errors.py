@@ -25,6 +25,17 @@ class FieldError(ValueError):
         if status is not None:
             self.status = status
 
+    def __reduce__(self):
+        # Pickled with its attributes, whatever a subclass's constructor takes (errors of the perceive processes).
+        return _rebuilt, (type(self), str(self), self.__dict__)
+
+
+def _rebuilt(cls: type[FieldError], text: str, attributes: dict) -> FieldError:
+    error = cls.__new__(cls)
+    Exception.__init__(error, text)
+    error.__dict__.update(attributes)
+    return error
+
 
 class TooLargeError(FieldError):
     """An input over a configured size limit (body, pixels): HTTP 413."""

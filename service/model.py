@@ -17,6 +17,9 @@ import onnxruntime as ort
 from service import labels
 from service.crops import CHANNELS, CROP_SIZE
 
+#: The shipped model, relative to the working directory (the repository root): what ``part-serve`` serves and
+#: ``part-batch --offline`` runs unless told otherwise.
+SHIPPED_MODEL = Path("models/part-perception.onnx")
 FORMAT_KEY = "part_perception.format"
 FORMAT_VERSION = "1"
 INPUT_NAME = "input"

@@ -236,12 +236,26 @@ def test_offline_cli_writes_results_overlays_and_report(tmp_path, tiny_model_pat
     assert again.exit_code == 1 and "0 ok, 1 failed, 4 skipped" in again.output
 
 
+def test_offline_cli_runs_the_shipped_model_unless_told_otherwise(tmp_path, tiny_model_path, monkeypatch):
+    folder = copy_frames(tmp_path / "frames")
+    out = str(tmp_path / "out.jsonl")
+    monkeypatch.chdir(tmp_path)  # no models/part-perception.onnx here
+    refused = CliRunner().invoke(app, [str(folder), "--out", out, "--offline", "--no-progress"])
+    assert refused.exit_code == 2 and "--model" in refused.output and "is not here" in refused.output
+    assert not Path(out).exists()
+    (tmp_path / "models").mkdir()
+    shutil.copy(tiny_model_path, tmp_path / "models" / "part-perception.onnx")
+    result = CliRunner().invoke(app, [str(folder), "--out", out, "--offline", "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert done_frames(Path(out)) == set(SAMPLE_NAMES)
+
+
 def test_cli_refuses_bad_arguments_and_unready_services(tmp_path):
     runner = CliRunner()
     folder = copy_frames(tmp_path / "frames")
     out = str(tmp_path / "out.jsonl")
     assert runner.invoke(app, [str(folder), "--out", out]).exit_code == 2  # neither --url nor --offline
-    assert runner.invoke(app, [str(folder), "--out", out, "--offline"]).exit_code == 2  # no --model
+    assert runner.invoke(app, [str(folder), "--out", out, "--offline", "--url", "http://x"]).exit_code == 2
     assert runner.invoke(app, [str(tmp_path / "none"), "--out", out, "--url", "http://x"]).exit_code == 2
     result = runner.invoke(app, [str(folder), "--out", out, "--url", "http://127.0.0.1:9", "--wait-ready", "0.2"])
     assert result.exit_code == 1 and "none of the services is ready" in result.output

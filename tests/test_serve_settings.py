@@ -29,6 +29,7 @@ OTHER_VALUES = {
     "max_hold_s": "0.5",
     "threads": "1",
     "preprocess_threads": "4",
+    "perceive_processes": "2",
     "opencv_threads": "2",
     "log_level": "warning",
     "shutdown_timeout_s": "5.0",

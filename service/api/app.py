@@ -12,6 +12,7 @@ import asyncio
 import contextlib
 import json
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 from fastapi import FastAPI
@@ -21,6 +22,7 @@ from fastapi_offline import FastAPIOffline
 from service.api.errors import install_error_handlers
 from service.api.json_logging import get_logger
 from service.api.middleware import AdmissionMiddleware, RequestMiddleware
+from service.api.processes import PerceiverPool
 from service.api.requests import PerceiveJSONRequest
 from service.api.routers import health, page, v1, v2
 from service.api.settings import Settings
@@ -46,14 +48,26 @@ def load_model(settings: Settings) -> PartModel:
 
 
 async def _load(state: ServiceState, loader: ModelLoader) -> None:
+    """Load the model (and start the perceive processes with it), then mark the service ready."""
+    settings = state.settings
     try:
-        model = await asyncio.to_thread(loader, state.settings)
-    except (ModelError, OSError) as exc:
-        state.set_failed(str(exc))
-        _log.error("model failed to load", extra={"model": str(state.settings.model), "error": str(exc)})
+        model = await asyncio.to_thread(loader, settings)
+        if settings.perceive_processes:
+            state.pool = _perceiver_pool(settings, model)
+            await asyncio.to_thread(state.pool.start)
+    except (ModelError, OSError, BrokenProcessPool, TimeoutError) as exc:
+        state.set_failed(str(exc) or type(exc).__name__)
+        _log.error("model failed to load", extra={"model": str(settings.model), "error": str(exc)})
         return
     state.set_model(model)
     _log.info("model loaded", extra={"model_name": model.metadata.name, "model_version": model.metadata.version})
+
+
+def _perceiver_pool(settings: Settings, model: PartModel) -> PerceiverPool:
+    """The perceive processes of ``settings.perceive_processes`` (not started), serving ``model``'s file."""
+    return PerceiverPool(
+        model.path, settings.perceive_processes, settings.limits, settings.threads, settings.opencv_threads
+    )
 
 
 async def _trim_when_idle(state: ServiceState, every_s: float = 0.5) -> None:
@@ -114,9 +128,13 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     state = ServiceState(settings)
     if model is not None:
         state.set_model(model)
+        if settings.perceive_processes:
+            state.pool = _perceiver_pool(settings, model)  # started by the lifespan, else by the first request
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if state.pool is not None:
+            await asyncio.to_thread(state.pool.start)
         loading = asyncio.create_task(_load(state, loader)) if state.model is None else None
         trimming = asyncio.create_task(_trim_when_idle(state))
         yield

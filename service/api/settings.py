@@ -14,10 +14,11 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from service.imaging import MAX_PIXELS
+from service.model import SHIPPED_MODEL
 from service.pipeline import Limits
 
 ENV_PREFIX = "PART_"
-DEFAULT_MODEL = Path("models/part-perception.onnx")
+DEFAULT_MODEL = SHIPPED_MODEL
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
 
 
@@ -79,6 +80,15 @@ class Settings(BaseModel):
     threads: int = Field(default=0, ge=0, le=256, description="onnxruntime intra-op threads (0 = one per core).")
     preprocess_threads: int = Field(
         default=0, ge=0, le=256, description="Threads decoding and preprocessing frames (0 = one per core)."
+    )
+    perceive_processes: int = Field(
+        default=0,
+        ge=0,
+        le=256,
+        description="Processes that perceive the frames, each with its own copy of the model, fed request by request "
+        "by each worker (0: in the worker, on the preprocess threads, batching parts across requests). On several "
+        "cores they work side by side where threads take turns on Python's interpreter lock: the throughput setting "
+        "(docs/deploy.md).",
     )
     opencv_threads: int = Field(
         default=1,

@@ -15,6 +15,7 @@ from fastapi import Depends, Request
 from service.admission import Admission
 from service.api.batching import MicroBatcher
 from service.api.metrics import Metrics
+from service.api.processes import PerceiverPool
 from service.api.settings import Settings
 from service.errors import OverloadedError
 from service.model import PartModel
@@ -33,6 +34,7 @@ class ServiceState:
     error: str | None = None
     perceiver: Perceiver | None = None
     served: int = 0  # perceive requests answered (any status), for the idle memory trim
+    pool: PerceiverPool | None = None  # the perceive processes (``settings.perceive_processes``), once started
     _batcher: MicroBatcher | None = None
     _executor: ThreadPoolExecutor | None = None
 
@@ -93,6 +95,8 @@ class ServiceState:
     def close(self) -> None:
         """Finish queued batches, then stop the threads (blocking)."""
         batcher, executor, self._batcher, self._executor = self._batcher, self._executor, None, None
+        if self.pool is not None:  # stopped; a later request starts it again
+            self.pool.close()
         if batcher is not None:
             batcher.close(timeout=self.settings.shutdown_timeout_s)
         if executor is not None:

@@ -2,7 +2,8 @@
 
 A perceive request: body parsing on the event loop, decoding (the three images side by side) and
 preprocessing in the thread pool, the model call through the micro-batcher, postprocessing, with each
-stage's time in ``timings_ms``.
+stage's time in ``timings_ms``; or, with perceive processes (``Settings.perceive_processes``), all of it after
+the parsing in one of those processes.
 """
 
 from __future__ import annotations
@@ -199,13 +200,21 @@ async def perceive(
     try:
         encoded = await _read_request(request, state)
         receive_ms = (time.perf_counter() - arrived) * 1000
-        with state.batcher.announce() as announcement:  # a batch about to run may wait for this request's parts
+        if state.pool is not None:  # a perceive process answers it
+            response = await state.pool.perceive(encoded)
+            parts = [part for obj in response.objects for part in obj.parts]
+            state.metrics.observe_response(response, len(parts))
+            classified = sum(part.status == "classified" for part in parts)
+            if classified:  # each frame its own batch
+                state.metrics.observe_batch(classified, 1, response.timings_ms["model"] / 1000)
+        else:
+            with state.batcher.announce() as announcement:  # a batch about to run may wait for this request's parts
 
-            async def predict(inputs):
-                announcement.withdraw()  # its parts are in: no batch waits for them any more
-                return await state.predict(inputs)
+                async def predict(inputs):
+                    announcement.withdraw()  # its parts are in: no batch waits for them any more
+                    return await state.predict(inputs)
 
-            response = await perceiver.perceive_async(encoded, predict, state.offload)
+                response = await perceiver.perceive_async(encoded, predict, state.offload)
     finally:
         state.served += 1
     response.timings_ms = {"receive": receive_ms, **response.timings_ms}
