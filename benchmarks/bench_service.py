@@ -23,6 +23,7 @@ response's status and body, as wrk-style tools do, so it takes little CPU from t
     python benchmarks/bench_service.py --duration 120       # the full check with a 2-minute soak
     python benchmarks/bench_service.py --encoding png npy   # p50 at c=1, frames/s at c=8: PNG beside .npy bodies
     python benchmarks/bench_service.py --encoding npy npy-grey --server-args "--workers 2"
+    python benchmarks/bench_service.py --encoding npy --server-args "--perceive-processes 2"   # frames in 2 processes
     python benchmarks/bench_service.py --write-frame /tmp/bench    # the 4-part frame as .npy, for bench_ab.py
 """
 
