@@ -85,8 +85,10 @@ def test_bad_input_in_a_perceive_process_names_its_field(two_apps):
     assert wrong.status_code == 422 and wrong.json()["error"]["field"] == "segments"
 
 
-def test_a_dead_perceive_process_costs_one_503_then_a_fresh_one_serves(tiny_model_path):
-    settings = Settings(model=tiny_model_path, perceive_processes=1)
+def test_a_dead_perceive_process_costs_one_503_then_a_fresh_one_serves(tmp_path, tiny_model_path):
+    model = tmp_path / "model.onnx"
+    shutil.copy(tiny_model_path, model)
+    settings = Settings(model=model, perceive_processes=1)
     request = multipart(encode_frame(synthetic_frame()))
     with TestClient(create_app(settings)) as client:
         for _ in range(600):
@@ -98,9 +100,13 @@ def test_a_dead_perceive_process_costs_one_503_then_a_fresh_one_serves(tiny_mode
         (pid,) = pool.pids
         os.kill(pid, signal.SIGKILL)
         threading.Event().wait(0.5)
+        model.write_bytes(b"not onnx")  # and the fresh process cannot load the model at first
         lost = client.post("/v1/perceive", **request)
-        assert lost.status_code == 503 and "perceive process" in lost.json()["error"]["message"]
+        assert lost.status_code == 503 and "perceive process stopped" in lost.json()["error"]["message"]
         assert "Retry-After" in lost.headers
+        unstarted = client.post("/v1/perceive", **request)
+        assert unstarted.status_code == 503 and "could not be started" in unstarted.json()["error"]["message"]
+        shutil.copy(tiny_model_path, model)
         again = client.post("/v1/perceive", **request)
         assert again.status_code == 200, again.text
         assert pool.pids and pool.pids != [pid]

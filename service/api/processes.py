@@ -103,7 +103,10 @@ class PerceiverPool:
         """The answer of one frame from a free process (raises what the pipeline raised; a dead process: 503)."""
         executor = self._executor
         if executor is None:
-            await asyncio.to_thread(self.start)
+            try:
+                await asyncio.to_thread(self.start)
+            except (BrokenProcessPool, TimeoutError):
+                raise OverloadedError("the perceive processes could not be started; retry later") from None
             executor = self._executor
         try:
             return await asyncio.get_running_loop().run_in_executor(executor, _perceive, frame)
