@@ -16,8 +16,10 @@ from service.api.app import create_app
 from service.api.settings import Settings
 from service.errors import FieldError, OverloadedError, TooLargeError
 from service.model import PartModel
-from tests.api_fixtures import encode_frame, multipart, sample_files, synthetic_frame
+from tests.api_fixtures import encode_frame, multipart, sample_files, synthetic_frame, tiny_model
 from tests.conftest import SAMPLE_NAMES
+
+__all__ = ["tiny_model"]  # fixtures
 
 
 def _without_timings(answer: dict) -> dict:
@@ -83,6 +85,15 @@ def test_bad_input_in_a_perceive_process_names_its_field(two_apps):
     small["segments"] = small["segments"][:60]
     wrong = pooled.post("/v1/perceive", **multipart(encode_frame(small)))
     assert wrong.status_code == 422 and wrong.json()["error"]["field"] == "segments"
+
+
+def test_an_app_given_its_model_starts_the_processes_with_the_first_request(tiny_model):
+    with TestClient(create_app(Settings(perceive_processes=1), model=tiny_model)) as client:
+        pool = client.app.state.service.pool
+        assert pool is not None and not pool.pids  # nothing started yet
+        answer = client.post("/v1/perceive", **multipart(encode_frame(synthetic_frame())))
+        assert answer.status_code == 200, answer.text
+        assert len(pool.pids) == 1 and os.getpid() not in pool.pids
 
 
 def test_a_dead_perceive_process_costs_one_503_then_a_fresh_one_serves(tmp_path, tiny_model_path):

@@ -129,12 +129,10 @@ def create_app(settings: Settings | None = None, model: PartModel | None = None,
     if model is not None:
         state.set_model(model)
         if settings.perceive_processes:
-            state.pool = _perceiver_pool(settings, model)  # started by the lifespan, else by the first request
+            state.pool = _perceiver_pool(settings, model)  # started by the first request
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        if state.pool is not None:
-            await asyncio.to_thread(state.pool.start)
         loading = asyncio.create_task(_load(state, loader)) if state.model is None else None
         trimming = asyncio.create_task(_trim_when_idle(state))
         yield

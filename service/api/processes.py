@@ -10,7 +10,8 @@ even however the clients' connections are spread (``--workers`` spreads connecti
 
 What the pool gives up: cross-request micro-batching (each process calls the model once per frame chunk) and
 the image decode beside the segmentation within one frame. The processes start with the ``spawn`` method
-(onnxruntime's threads do not survive a fork) and load the model before the service reports ready. A process
+(onnxruntime's threads do not survive a fork) and load the model before the service reports ready (an app
+given its model object, ``create_app(model=...)``, starts them with its first request). A process
 that dies breaks the pool: the request in flight answers 503, and the next request gets a fresh pool.
 """
 
@@ -72,7 +73,7 @@ class PerceiverPool:
         self.processes = processes
         self.start_timeout_s = start_timeout_s
         self._context = multiprocessing.get_context("spawn")
-        self._settings = (str(model_path), onnx_threads or 1, opencv_threads, limits)
+        self._initargs = (str(model_path), onnx_threads or 1, opencv_threads, limits)
         self._executor: ProcessPoolExecutor | None = None
         self._lock = threading.Lock()
         self.pids: list[int] = []
@@ -85,7 +86,7 @@ class PerceiverPool:
                 return
             loaded = self._context.Queue()
             executor = ProcessPoolExecutor(
-                self.processes, mp_context=self._context, initializer=_load, initargs=(*self._settings, loaded)
+                self.processes, mp_context=self._context, initializer=_load, initargs=(*self._initargs, loaded)
             )
             try:
                 calls = [executor.submit(_nothing) for _ in range(self.processes)]  # a process each: none is idle yet

@@ -18,7 +18,6 @@ from service.model import SHIPPED_MODEL
 from service.pipeline import Limits
 
 ENV_PREFIX = "PART_"
-DEFAULT_MODEL = SHIPPED_MODEL
 LogLevel = Literal["debug", "info", "warning", "error", "critical"]
 
 
@@ -33,7 +32,7 @@ class Settings(BaseModel):
 
     host: str = Field(default="127.0.0.1", description="Interface to listen on.")
     port: int = Field(default=8000, ge=0, le=65535, description="TCP port (0 = any free port).")
-    model: Path = Field(default=DEFAULT_MODEL, description="ONNX model file to serve.")
+    model: Path = Field(default=SHIPPED_MODEL, description="ONNX model file to serve.")
     workers: int = Field(default=1, ge=1, le=64, description="uvicorn worker processes.")
     max_batch: int = Field(default=64, ge=1, le=4096, description="Most parts in one batched model call.")
     max_delay_ms: float = Field(
