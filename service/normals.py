@@ -119,13 +119,20 @@ def normals_at(
     """Normals of a depth image at the pixel grid ``rows`` x ``cols`` only (what a crop's nearest-neighbour
     resize samples), back-projecting just the window they depend on.
 
-    ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading. ``rows``, ``cols``: increasing
-    integer pixel rows and columns, which may lie outside the image. Returns (len(rows), len(cols), 3)
-    float32 unit normals in the camera frame, equal to ``estimate_normals(back_project(z, intrinsics), ...)``
-    at those pixels up to float rounding (every window is summed from a float64 integral image here), NaN
-    where that is NaN and outside the image. The service and the data engine both call this.
+    ``z``: (H, W) float32 camera-frame depth in metres, NaN = no reading. ``rows``, ``cols``: non-decreasing
+    integer pixel rows and columns (repeats are computed once), which may lie outside the image. Returns
+    (len(rows), len(cols), 3) float32 unit normals in the camera frame, equal to
+    ``estimate_normals(back_project(z, intrinsics), ...)`` at those pixels up to float rounding (every window is
+    summed from a float64 integral image here), NaN where that is NaN and outside the image. The service and the
+    data engine both call this.
     """
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+    if (rows.size > 1 and not np.diff(rows).all()) or (cols.size > 1 and not np.diff(cols).all()):
+        # A crop of a window smaller than the crop repeats pixels: each distinct one once, then repeated.
+        unique_rows, row_of = np.unique(rows, return_inverse=True)
+        unique_cols, col_of = np.unique(cols, return_inverse=True)
+        once = normals_at(z, intrinsics, unique_rows, unique_cols, max_depth_change_factor, normal_smoothing_size)
+        return once[np.ix_(row_of, col_of)]
     h, w = z.shape
     out = np.full((len(rows), len(cols), 3), np.nan, dtype=np.float32)
     border = max(int(normal_smoothing_size), 1)  # estimate_normals' ignored image border

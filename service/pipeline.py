@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Awaitable, Callable, Generator, Iterator, Sequence
+from concurrent.futures import Executor, wait
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -276,10 +277,16 @@ class Perceiver:
         objects: Sequence[Sequence[int]] | None = None,
         top_k: int | None = None,
         return_segmentation: bool = False,
+        beside: Executor | None = None,
     ) -> PerceptionResponse:
         """The whole pipeline for one frame in the calling thread. An :class:`EncodedFrame` is decoded first and
         brings its own ``objects``, ``top_k`` and ``return_segmentation`` (the arguments override them). A
-        frame without segments is segmented first (``timings_ms["segment"]``; the answer's ``segmentation``)."""
+        frame without segments is segmented first (``timings_ms["segment"]``; the answer's ``segmentation``).
+
+        ``beside``: an executor (e.g. a thread pool of one) for the PNG work that can run beside the calling
+        thread's (the colour decode beside the depth's decode and segmentation of a frame sent without a mask,
+        the segmentation's encode beside the crops): OpenCV's PNG codecs release the interpreter lock, so a second
+        core shortens the frame. None: all of it here, one step after the other."""
         stages = self._stages(frame, objects, top_k, return_segmentation)
         result = None
         while True:
@@ -290,8 +297,10 @@ class Perceiver:
                 t0 = time.perf_counter()
                 outputs = self.model.predict(step.inputs)
                 result = Prediction(outputs, model_ms=(time.perf_counter() - t0) * 1000)
-            else:  # steps side by side: here, one after the other
+            elif beside is None:  # steps side by side: here, one after the other
                 result = step.run()
+            else:
+                result = _run_beside(step, beside)
 
     async def perceive_async(
         self,
@@ -635,6 +644,18 @@ def _pixels_by_object(
     owner = object_of[ids_at]
     bounds = np.cumsum(np.bincount(owner, minlength=len(groups) + 1))
     return np.split(where[np.argsort(owner, kind="stable")], bounds[:-1])[: len(groups)]
+
+
+def _run_beside(step: _RunAll, beside: Executor) -> list:
+    """The results of ``step``'s runs, its first run here and the others in ``beside`` meanwhile; once all have
+    ended, the first to fail in ``step``'s order raises (as :meth:`Perceiver.perceive_async`)."""
+    first, *others = step.runs
+    futures = [beside.submit(run.fn, *run.args) for run in others]
+    try:
+        results = [first.run()]
+    finally:
+        wait(futures)
+    return results + [f.result() for f in futures]
 
 
 def _decoded_at(decode: Callable[..., np.ndarray], *args: Any) -> tuple[np.ndarray, float]:

@@ -1,5 +1,6 @@
 import asyncio
 import io
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -79,6 +80,41 @@ def test_async_driver_offloads_each_stretch_once(perceiver, encoding):
     assert [o.model_dump() for o in answer.objects] == [o.model_dump() for o in expected.objects]
     assert set(answer.timings_ms) == set(expected.timings_ms)
     assert ("segment" in answer.timings_ms) == (encoding == "png-mask-free")
+
+
+class _CountingExecutor(ThreadPoolExecutor):
+    """A thread pool of one that names every function it is given."""
+
+    def __init__(self):
+        super().__init__(1)
+        self.ran: list[str] = []
+
+    def submit(self, fn, /, *args, **kwargs):
+        self.ran.append(fn.__name__)
+        return super().submit(fn, *args, **kwargs)
+
+
+@pytest.mark.parametrize("encoding", ["png", "png-mask-free"])
+def test_perceive_beside_an_executor_gives_the_same_answer(perceiver, encoding):
+    """perceive(beside=...) runs the PNG work after the first of each side-by-side stretch in the executor (the
+    depth and mask decodes; for a frame without a mask the depth's decode and segmentation, then the
+    segmentation's encode), and answers exactly as without it; a bad image raises its field error either way."""
+    frame, _ = load_sample_frame(SAMPLE_NAMES[0])
+    png = [cv2.imencode(".png", image)[1].tobytes() for image in (frame.intensity, frame.depth, frame.segments)]
+    intrinsics = {k: getattr(frame.intrinsics, k) for k in ("fx", "fy", "cx", "cy")}
+    options = PerceiveOptions(**intrinsics, depth_scale=frame.depth_scale)
+    encoded = EncodedFrame(png[0], png[1], None if encoding == "png-mask-free" else png[2], options=options)
+    with _CountingExecutor() as beside:
+        answer = perceiver.perceive(encoded, beside=beside)
+        expected = {"png": ["decode_depth", "decode_segments"], "png-mask-free": ["_decode_segment", "from_array"]}
+        assert beside.ran == expected[encoding]
+        alone = perceiver.perceive(encoded)
+        assert [o.model_dump() for o in answer.objects] == [o.model_dump() for o in alone.objects]
+        assert answer.segmentation == alone.segmentation and set(answer.timings_ms) == set(alone.timings_ms)
+        broken = EncodedFrame(png[0], b"not a png", encoded.segments, options=options)
+        with pytest.raises(FieldError) as error:
+            perceiver.perceive(broken, beside=beside)
+        assert error.value.field == "depth"
 
 
 def test_centroid_of_a_large_object_is_the_median_of_its_points(perceiver):

@@ -8,8 +8,10 @@ crops, classifies and answers it (:meth:`service.pipeline.Perceiver.perceive`, t
 and sends the response back. Frames go to whichever process is free, request by request, so the load is
 even however the clients' connections are spread (``--workers`` spreads connections, not requests).
 
-What the pool gives up: cross-request micro-batching (each process calls the model once per frame chunk) and
-the image decode beside the segmentation within one frame. The processes start with the ``spawn`` method
+What the pool gives up: cross-request micro-batching (each process calls the model once per frame chunk). Each
+process keeps a thread for the PNG work of a frame that can run beside its own (the colour decode beside the
+depth's decode and segmentation, the segmentation's encode beside the crops), as the in-process driver does. The
+processes start with the ``spawn`` method
 (onnxruntime's threads do not survive a fork) and load the model before the service reports ready (an app
 given its model object, ``create_app(model=...)``, starts them with its first request). A process
 that dies breaks the pool: the request in flight answers 503, and the next request gets a fresh pool.
@@ -21,7 +23,7 @@ import asyncio
 import multiprocessing
 import os
 import threading
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
@@ -29,26 +31,28 @@ from service.errors import OverloadedError
 from service.pipeline import EncodedFrame, Limits, Perceiver
 from service.results import PerceptionResponse
 
-#: The perceiver of this process (in a pool's child only).
+#: The perceiver of this process and its thread for PNG work beside the frame's (in a pool's child only).
 _PERCEIVER: Perceiver | None = None
+_BESIDE: ThreadPoolExecutor | None = None
 
 
 def _load(model_path: str, onnx_threads: int, opencv_threads: int, limits: Limits, loaded) -> None:
     """Pool initializer: load the model into this child process, then put its pid on the ``loaded`` queue."""
-    global _PERCEIVER
+    global _PERCEIVER, _BESIDE
     import cv2
 
     from service.model import PartModel
 
     cv2.setNumThreads(opencv_threads)
     _PERCEIVER = Perceiver(PartModel(model_path, intra_op_threads=onnx_threads, spinning=False), limits=limits)
+    _BESIDE = ThreadPoolExecutor(1, thread_name_prefix="beside")
     loaded.put(os.getpid())
 
 
 def _perceive(frame: EncodedFrame) -> PerceptionResponse:
     if _PERCEIVER is None:
         raise RuntimeError("this process has no model: it was not started by PerceiverPool")
-    return _PERCEIVER.perceive(frame)
+    return _PERCEIVER.perceive(frame, beside=_BESIDE)
 
 
 def _nothing() -> None:
