@@ -8,7 +8,9 @@ import pickle
 import shutil
 import signal
 import threading
+from pathlib import Path
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -35,11 +37,15 @@ def two_apps(tiny_model_path):
         TestClient(create_app(settings.model_copy(update={"perceive_processes": 1}))) as pooled,
     ):
         for client in (in_process, pooled):
-            for _ in range(600):
-                if client.get("/v1/health/ready").status_code == 200:
-                    break
-                threading.Event().wait(0.05)
+            _wait_until_ready(client)
         yield in_process, pooled
+
+
+def _wait_until_ready(client: TestClient) -> None:
+    for _ in range(600):
+        if client.get("/v1/health/ready").status_code == 200:
+            return
+        threading.Event().wait(0.05)
 
 
 def test_field_errors_keep_their_field_status_and_retry_across_pickling():
@@ -75,6 +81,11 @@ def test_a_perceive_process_answers_as_the_worker_does(two_apps):
     assert f"part_model_duration_seconds_count {classifying}.0" in metrics  # each frame its own batch
 
 
+def _shared_blocks() -> set[str]:
+    """Names of the POSIX shared-memory blocks now on this machine (``multiprocessing.shared_memory``'s ``psm_``)."""
+    return {p.name for p in Path("/dev/shm").glob("psm_*")}
+
+
 def test_bad_input_in_a_perceive_process_names_its_field(two_apps):
     _, pooled = two_apps
     frame = encode_frame(synthetic_frame())
@@ -85,6 +96,32 @@ def test_bad_input_in_a_perceive_process_names_its_field(two_apps):
     small["segments"] = small["segments"][:60]
     wrong = pooled.post("/v1/perceive", **multipart(encode_frame(small)))
     assert wrong.status_code == 422 and wrong.json()["error"]["field"] == "segments"
+
+
+def _shared_blocks() -> set[str]:
+    """Names of the POSIX shared-memory blocks now on this machine (``multiprocessing.shared_memory``'s ``psm_``)."""
+    return {p.name for p in Path("/dev/shm").glob("psm_*")}
+
+
+def test_frames_reach_the_processes_in_one_reused_block_gone_at_shutdown(tiny_model_path, monkeypatch):
+    """One request after another, answered or refused, reuse one shared-memory block; a frame over the kept size
+    gets its own, unlinked once answered; the service's shutdown unlinks the kept one."""
+    before = _shared_blocks()
+    good = multipart(encode_frame(synthetic_frame()))
+    bad = encode_frame(synthetic_frame())
+    bad["depth"] = b"\x89PNG\r\n\x1a\n not a png"
+    with TestClient(create_app(Settings(model=tiny_model_path, perceive_processes=1))) as client:
+        _wait_until_ready(client)
+        for request in (good, multipart(bad), good):
+            assert client.post("/v1/perceive", **request).status_code in (200, 422)
+        assert len(_shared_blocks() - before) == 1
+        monkeypatch.setattr(client.app.state.service.pool._blocks, "largest_kept", 1 << 20)  # the kept block's size
+        large = encode_frame(synthetic_frame())
+        large["rgb"] = np.random.default_rng(0).integers(0, 256, (1024, 1024), np.uint8).tobytes()  # not an image
+        refused = client.post("/v1/perceive", **multipart(large))
+        assert refused.status_code == 422 and refused.json()["error"]["field"] == "rgb"
+        assert len(_shared_blocks() - before) == 1
+    assert _shared_blocks() <= before
 
 
 def test_an_app_given_its_model_starts_the_processes_with_the_first_request(tiny_model):

@@ -66,7 +66,12 @@ async def _load(state: ServiceState, loader: ModelLoader) -> None:
 def _perceiver_pool(settings: Settings, model: PartModel) -> PerceiverPool:
     """The perceive processes of ``settings.perceive_processes`` (not started), serving ``model``'s file."""
     return PerceiverPool(
-        model.path, settings.perceive_processes, settings.limits, settings.threads, settings.opencv_threads
+        model.path,
+        settings.perceive_processes,
+        settings.limits,
+        settings.threads,
+        settings.opencv_threads,
+        in_flight=settings.max_in_flight,
     )
 
 
