@@ -124,6 +124,24 @@ def test_frames_reach_the_processes_in_one_reused_block_gone_at_shutdown(tiny_mo
     assert _shared_blocks() <= before
 
 
+def test_without_shared_memory_frames_go_through_the_pipe(tiny_model_path, monkeypatch):
+    """A machine whose /dev/shm has no room for a block still gets its answers (the pool's pipe carries them)."""
+    from service.api.processes import SharedBlocks
+
+    def no_room(self, size):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(SharedBlocks, "take", no_room)
+    frame = multipart(encode_frame(synthetic_frame()))
+    with TestClient(create_app(Settings(model=tiny_model_path, perceive_processes=1))) as client:
+        _wait_until_ready(client)
+        assert client.post("/v1/perceive", **frame).status_code == 200
+        bad = encode_frame(synthetic_frame())
+        bad["depth"] = b"\x89PNG\r\n\x1a\n not a png"
+        refused = client.post("/v1/perceive", **multipart(bad))
+        assert refused.status_code == 422 and refused.json()["error"]["field"] == "depth"
+
+
 def test_an_app_given_its_model_starts_the_processes_with_the_first_request(tiny_model):
     with TestClient(create_app(Settings(perceive_processes=1), model=tiny_model)) as client:
         pool = client.app.state.service.pool

@@ -9,15 +9,16 @@ and sends the response back. Frames go to whichever process is free, request by 
 even however the clients' connections are spread (``--workers`` spreads connections, not requests). The frame's
 image files travel in a shared-memory block (``multiprocessing.shared_memory``, :class:`SharedBlocks`), reused
 from request to request; only its name, the files' sizes and the options go through the pool's pipe (a 2.1 MB body
-through the pipe took 4.3 ms against 0.45 ms for a small one: pickled, written and read back in chunks).
+through the pipe took 4.3 ms against 0.45 ms for a small one: pickled, written and read back in chunks). Where no
+block can be made (``/dev/shm`` full or missing) the frame goes through the pipe, with a warning logged once.
 
 What the pool gives up: cross-request micro-batching (each process calls the model once per frame chunk). Each
 process keeps a thread for the PNG work of a frame that can run beside its own (the colour decode beside the
 depth's decode and segmentation, the segmentation's encode beside the crops), as the in-process driver does. The
-processes start with the ``spawn`` method
-(onnxruntime's threads do not survive a fork) and load the model before the service reports ready (an app
-given its model object, ``create_app(model=...)``, starts them with its first request). A process
-that dies breaks the pool: the request in flight answers 503, and the next request gets a fresh pool.
+processes start with the ``spawn`` method (onnxruntime's threads do not survive a fork) and load the model before
+the service reports ready (an app given its model object, ``create_app(model=...)``, starts them with its first
+request). A process that dies breaks the pool: the request in flight answers 503, and the next request gets a
+fresh pool.
 """
 
 from __future__ import annotations
@@ -31,10 +32,13 @@ from concurrent.futures.process import BrokenProcessPool
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
 
+from service.api.json_logging import get_logger
 from service.errors import FieldError, OverloadedError
 from service.options import PerceiveOptions
 from service.pipeline import EncodedFrame, Limits, Perceiver
 from service.results import PerceptionResponse
+
+_log = get_logger("processes")
 
 #: The perceiver of this process and its thread for PNG work beside the frame's (in a pool's child only).
 _PERCEIVER: Perceiver | None = None
@@ -60,14 +64,19 @@ _ATTACHED: dict[str, SharedMemory] = {}
 _MOST_ATTACHED = 16
 
 
-def _perceive(
+def _perceive(frame: EncodedFrame) -> PerceptionResponse:
+    """The answer of one frame, in a pool's child."""
+    if _PERCEIVER is None:
+        raise RuntimeError("this process has no model: it was not started by PerceiverPool")
+    return _PERCEIVER.perceive(frame, beside=_BESIDE)
+
+
+def _perceive_shared(
     block: str, reuse: bool, sizes: tuple[int, int, int | None], options: PerceiveOptions
 ) -> PerceptionResponse:
     """The answer of the frame whose rgb, depth and segments (None: none sent) files lie one after the other at
     the start of the shared-memory block named ``block``, of ``sizes`` bytes each. ``reuse``: the parent keeps the
     block for later frames, so it stays attached here (else it is closed once read)."""
-    if _PERCEIVER is None:
-        raise RuntimeError("this process has no model: it was not started by PerceiverPool")
     shared = _ATTACHED.pop(block, None) or SharedMemory(block)
     ends = [0]
     for size in sizes:
@@ -79,8 +88,7 @@ def _perceive(
             _ATTACHED.pop(next(iter(_ATTACHED))).close()
     else:
         shared.close()
-    frame = EncodedFrame(rgb, depth, segments if sizes[2] is not None else None, options)
-    return _PERCEIVER.perceive(frame, beside=_BESIDE)
+    return _perceive(EncodedFrame(rgb, depth, segments if sizes[2] is not None else None, options))
 
 
 class SharedBlocks:
@@ -174,6 +182,7 @@ class PerceiverPool:
         self._blocks = SharedBlocks(most_kept=in_flight or processes + 1)
         self._lock = threading.Lock()
         self.pids: list[int] = []
+        self._warned = False  # about frames going through the pipe
 
     def start(self) -> None:
         """Start every process and wait until each has loaded its model (blocking). A child whose model does not
@@ -206,14 +215,22 @@ class PerceiverPool:
             except (BrokenProcessPool, TimeoutError):
                 raise OverloadedError("the perceive processes could not be started; retry later") from None
             executor = self._executor
-        block = self._blocks.take(len(frame.rgb) + len(frame.depth) + len(frame.segments or b""))
+        try:
+            block = self._blocks.take(len(frame.rgb) + len(frame.depth) + len(frame.segments or b""))
+        except OSError as exc:  # no room in /dev/shm (a container's small default, say): the pool's pipe instead
+            if not self._warned:
+                _log.warning("shared memory unavailable, frames go through the pipe", extra={"error": str(exc)})
+                self._warned = True
+            block = None
         answered = False
         try:
-            sizes = _fill(block, frame)
-            reuse = self._blocks.kept(block)
-            answer = await asyncio.get_running_loop().run_in_executor(
-                executor, _perceive, block.name, reuse, sizes, frame.options
-            )
+            loop = asyncio.get_running_loop()
+            if block is None:
+                answer = await loop.run_in_executor(executor, _perceive, frame)
+            else:
+                sizes = _fill(block, frame)
+                reuse = self._blocks.kept(block)
+                answer = await loop.run_in_executor(executor, _perceive_shared, block.name, reuse, sizes, frame.options)
             answered = True
             return answer
         except BrokenProcessPool:
@@ -225,9 +242,9 @@ class PerceiverPool:
             answered = True  # the process read the frame and found it bad: the block is free again
             raise
         finally:
-            if answered:
+            if block is not None and answered:
                 self._blocks.give_back(block)
-            else:  # a request given up on (a client gone, a dead process) may leave the block being read
+            elif block is not None:  # a request given up on (a client gone, a dead process) may leave it being read
                 _unlink(block)
 
     def _discard(self, executor: ProcessPoolExecutor) -> None:
