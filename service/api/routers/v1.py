@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 
-from fastapi import APIRouter, Depends, Request
+from fastapi import APIRouter, Depends, Request, Response
 
 from service.api.descriptions import ModelDescription, describe_model
 from service.api.errors import ERROR_RESPONSES, error_example
@@ -195,7 +195,7 @@ async def perceive(
     request: Request,
     state: ServiceState = Depends(get_state),
     perceiver: Perceiver = Depends(get_perceiver),
-) -> PerceptionResponse:
+) -> Response:
     arrived = time.perf_counter()
     try:
         encoded = await _read_request(request, state)
@@ -219,7 +219,9 @@ async def perceive(
         state.served += 1
     response.timings_ms = {"receive": receive_ms, **response.timings_ms}
     response.timings_ms["total"] = (time.perf_counter() - arrived) * 1000
-    return response
+    # Serialised here, once: handed the model, FastAPI would dump it to a dict, validate that again and encode it
+    # (0.3-0.5 ms a frame against 0.02-0.06 ms); ``response_model`` above still documents the answer.
+    return Response(response.model_dump_json(), media_type="application/json")
 
 
 @router.get(
