@@ -10,7 +10,8 @@ faster.
 Each request is a frame's rgb and depth (and its segments with ``--masks``; else mask-free), each image the file
 the frame folder layout finds (``service.frame_folders``: ``NAME.KEY.png``, else ``.jpg`` or ``.npy``)
 decoded, perceived and answered by ``Perceiver.perceive_async`` over a pool of two threads, as the HTTP
-service runs it, without HTTP (``--driver sync``: ``Perceiver.perceive`` in the calling thread).
+service runs it, without HTTP (``--driver sync``: ``Perceiver.perceive`` in the calling thread; ``--driver beside``:
+the same with a thread beside it, as each of ``--perceive-processes`` runs it).
 
     git worktree add -f /tmp/base HEAD~1
     python benchmarks/bench_ab.py --base /tmp/base                     # the working tree against HEAD~1
@@ -49,6 +50,7 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
 
     perceiver = Perceiver(PartModel(model, intra_op_threads=1))
     pool = ThreadPoolExecutor(2)
+    beside = ThreadPoolExecutor(1)
     loop = asyncio.new_event_loop()
 
     def encoded(prefix: str) -> EncodedFrame:
@@ -72,6 +74,8 @@ def worker(repo: str, model: str, driver: str, masks: bool) -> None:
         t0 = time.perf_counter()
         if driver == "sync":
             perceiver.perceive(frame)
+        elif driver == "beside":
+            perceiver.perceive(frame, beside=beside)
         else:
             loop.run_until_complete(perceiver.perceive_async(frame, predict, offload))
         print(f"{(time.perf_counter() - t0) * 1000:.3f}", flush=True)
@@ -84,7 +88,7 @@ def main() -> None:
     parser.add_argument("--model", type=Path, default=ROOT / "models" / "part-perception.onnx")
     parser.add_argument("--frames", nargs="+", default=[str(f) for f in DEFAULT_FRAMES], help="frame prefixes")
     parser.add_argument("--pairs", type=int, default=20, help="rounds over the frames")
-    parser.add_argument("--driver", choices=["async", "sync"], default="async")
+    parser.add_argument("--driver", choices=["async", "sync", "beside"], default="async")
     parser.add_argument("--masks", action="store_true", help="send NAME.segments.png where a frame has one")
     parser.add_argument("--worker", help=argparse.SUPPRESS)
     args = parser.parse_args()

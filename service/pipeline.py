@@ -48,6 +48,8 @@ from service.segmentation import SegmenterParams, segment_frame
 MIN_PIXELS = 16
 #: With depth-based inputs, segments whose share of pixels with a depth reading is below this are ``no_depth``.
 MIN_DEPTH_FRACTION = 0.2
+#: A chunk of network inputs ends with an object once it holds this many rows (:meth:`Perceiver.input_chunks`).
+CHUNK_AT_OBJECT = 4
 #: Smallest image side in pixels (normal estimation needs a 3x3 neighbourhood).
 MIN_IMAGE_SIDE = 3
 _DEPTH_CHANNELS = {"depth", "normal_x", "normal_y", "normal_z"}
@@ -213,7 +215,11 @@ class _Done:
 
 @dataclass(frozen=True)
 class _Predict:
+    """A model call on ``inputs``; ``meanwhile``: CPU work to run beside it (the next chunk's crops), whose result
+    comes back beside the prediction: ``(prediction, result)``."""
+
     inputs: np.ndarray
+    meanwhile: _Run | None = None
 
 
 _Stages = Generator[Any, Any, PerceptionResponse]
@@ -294,9 +300,7 @@ class Perceiver:
             if isinstance(step, _Done):
                 return step.response
             if isinstance(step, _Predict):
-                t0 = time.perf_counter()
-                outputs = self.model.predict(step.inputs)
-                result = Prediction(outputs, model_ms=(time.perf_counter() - t0) * 1000)
+                result = self._predict_here(step, beside)
             elif beside is None:  # steps side by side: here, one after the other
                 result = step.run()
             else:
@@ -327,8 +331,12 @@ class Perceiver:
             step = await offload(_advance, stages, result)
             if isinstance(step, _Done):
                 return step.response
-            if isinstance(step, _Predict):
+            if isinstance(step, _Predict) and step.meanwhile is None:
                 result = await predict(step.inputs)
+            elif isinstance(step, _Predict):  # the model call beside the next chunk's crops
+                result = tuple(
+                    await asyncio.gather(predict(step.inputs), offload(step.meanwhile.fn, *step.meanwhile.args))
+                )
             else:  # _RunAll side by side
                 done = await asyncio.gather(*(offload(r.fn, *r.args) for r in step.runs), return_exceptions=True)
                 for outcome in done:  # the first bad field in request order wins
@@ -364,23 +372,26 @@ class Perceiver:
         preprocess_ms = (time.perf_counter() - t0) * 1000
         model_ms = queue_ms = 0.0
         parts: list[Outputs] = []
-        # The segmentation image is encoded beside the first chunk's crops (PNG of 16-bit ids: ~3 ms at 640x480).
+        # The segmentation image is encoded beside the first chunk's crops (PNG of 16-bit ids: ~3 ms at 640x480),
+        # each model call beside the next chunk's crops.
         encode = [_Run(SegmentationImage.from_array, (frame.segments,))] if segmented or return_segmentation else []
         segmentation = None
-        for _ in range(-(-prepared.rows // self.limits.chunk_parts)):  # the chunks input_chunks makes
-            t0 = time.perf_counter()
-            inputs, *encoded = yield _RunAll((_Run(next, (chunks, None)), *encode), side_by_side=bool(encode))
-            if encoded:
-                segmentation, encode = encoded[0], []
-            preprocess_ms += (time.perf_counter() - t0) * 1000
-            if inputs is None:
-                raise RuntimeError("input_chunks made fewer chunks than the frame's rows need")
-            prediction = yield _Predict(inputs)
+        t0 = time.perf_counter()
+        inputs, *encoded = yield _RunAll((_Run(next, (chunks, None)), *encode), side_by_side=bool(encode))
+        if encoded:
+            segmentation, encode = encoded[0], []
+        preprocess_ms += (time.perf_counter() - t0) * 1000
+        while inputs is not None:
+            last = len(inputs) + sum(len(p["full_part"]) for p in parts) == prepared.rows
+            prediction, inputs, crops_ms = yield from self._predict_step(inputs, None if last else chunks)
+            preprocess_ms += crops_ms
             if not all(np.isfinite(v).all() for v in prediction.outputs.values()):
                 raise FieldError("options", "the frame's values are outside the model's numeric range")
             parts.append(prediction.outputs)
             model_ms += prediction.model_ms
             queue_ms += prediction.queue_ms
+        if sum(len(p["full_part"]) for p in parts) != prepared.rows:
+            raise RuntimeError("input_chunks made fewer rows than the frame's parts")
         timings.update(preprocess=preprocess_ms, queue=queue_ms, model=model_ms)
         outputs = {h: np.concatenate([p[h] for p in parts]) for h in parts[0]} if parts else self._no_outputs()
         prepared.timings_ms.update(timings)
@@ -392,6 +403,34 @@ class Perceiver:
         if self.observe is not None:
             self.observe(response, sum(len(o.parts) for o in prepared.objects))
         return response
+
+    def _predict_step(self, inputs: np.ndarray, chunks: Iterator[np.ndarray] | None) -> _Stages:
+        """The stage of one model call: (its :class:`Prediction`, the next chunk made beside it or None when
+        ``chunks`` is None (the last chunk), the milliseconds that chunk took)."""
+        if chunks is None:
+            return (yield _Predict(inputs)), None, 0.0
+        prediction, (next_inputs, crops_ms) = yield _Predict(inputs, _Run(_timed_next, (chunks,)))
+        return prediction, next_inputs, crops_ms
+
+    def _predict_here(self, step: _Predict, beside: Executor | None) -> Prediction | tuple:
+        """A model call in the calling thread; its ``meanwhile`` run, if any, here after it, or here beside it
+        while ``beside`` runs the model (onnxruntime releases the interpreter lock)."""
+
+        def predict() -> Prediction:
+            t0 = time.perf_counter()
+            outputs = self.model.predict(step.inputs)
+            return Prediction(outputs, model_ms=(time.perf_counter() - t0) * 1000)
+
+        if step.meanwhile is None:
+            return predict()
+        if beside is None:
+            return predict(), step.meanwhile.run()
+        model_call = beside.submit(predict)
+        try:
+            result = step.meanwhile.run()
+        finally:
+            wait([model_call])
+        return model_call.result(), result
 
     def _no_outputs(self) -> Outputs:
         return {h: np.zeros((0, self.meta.output_width(h)), np.float32) for h in self.meta.heads}
@@ -513,12 +552,21 @@ class Perceiver:
         return _Part(segment_id, pixels, "classified")
 
     def input_chunks(self, prepared: Prepared) -> Iterator[np.ndarray]:
-        """Normalised network inputs of the classified parts, in row order, ``limits.chunk_parts`` rows
-        (N, C, 96, 96) at a time (the last chunk fewer): each object is cropped once and its parts' inputs
-        written into the chunk being filled, so the parts of several small objects share one model call."""
+        """Normalised network inputs of the classified parts, in row order, at most ``limits.chunk_parts`` rows
+        (N, C, 96, 96) at a time: each object is cropped once and its parts' inputs written into the chunk being
+        filled, so the parts of several small objects share one model call; a chunk also ends with an object once
+        it holds :data:`CHUNK_AT_OBJECT` rows, so that its model call runs beside the next object's crops."""
         frame, meta, size = prepared.frame, self.meta, self.limits.chunk_parts
         shape = (len(meta.channels), CROP_SIZE, CROP_SIZE)
         chunk, filled, left = None, 0, prepared.rows
+
+        def finished() -> np.ndarray:
+            done = chunk[:filled]
+            normalise(done, meta.mean, meta.scale, out=done)
+            if not np.isfinite(done).all():
+                raise FieldError("options", "depth_scale and intrinsics give non-finite network inputs for this frame")
+            return done
+
         for obj in prepared.objects:
             keep = np.array([k for k, p in enumerate(obj.parts) if p.row is not None], dtype=np.int64)
             if not keep.size:
@@ -539,13 +587,8 @@ class Perceiver:
                 take = min(len(chunk) - filled, keep.size - start)
                 part_inputs(crop, meta.channels, keep[start : start + take], out=chunk[filled : filled + take])
                 start, filled, left = start + take, filled + take, left - take
-                if filled == len(chunk):
-                    normalise(chunk, meta.mean, meta.scale, out=chunk)
-                    if not np.isfinite(chunk).all():
-                        raise FieldError(
-                            "options", "depth_scale and intrinsics give non-finite network inputs for this frame"
-                        )
-                    yield chunk
+                if filled == len(chunk) or (start == keep.size and filled >= CHUNK_AT_OBJECT):
+                    yield finished()
                     chunk = None
 
     def inputs(self, prepared: Prepared) -> np.ndarray:
@@ -656,6 +699,12 @@ def _run_beside(step: _RunAll, beside: Executor) -> list:
     finally:
         wait(futures)
     return results + [f.result() for f in futures]
+
+
+def _timed_next(chunks: Iterator[np.ndarray]) -> tuple[np.ndarray | None, float]:
+    """The next chunk of ``chunks`` (None: none left) and the milliseconds it took to make."""
+    t0 = time.perf_counter()
+    return next(chunks, None), (time.perf_counter() - t0) * 1000
 
 
 def _decoded_at(decode: Callable[..., np.ndarray], *args: Any) -> tuple[np.ndarray, float]:

@@ -18,7 +18,7 @@ from service.api.app import create_app
 from service.api.settings import Settings
 from service.errors import FieldError, OverloadedError
 from service.model import PartModel
-from service.pipeline import Frame, Limits, Perceiver
+from service.pipeline import Frame, Limits, Perceiver, Prediction
 from tests.api_fixtures import encode_frame, multipart, synthetic_frame
 
 
@@ -101,6 +101,60 @@ def test_parts_of_several_objects_share_chunks(tiny_model_path):
     whole = Perceiver(model, limits=Limits(chunk_parts=64))
     assert np.array_equal(np.concatenate(list(perceiver.input_chunks(prepared))), whole.inputs(prepared))
     assert perceiver.perceive(frame, objects).objects == whole.perceive(frame, objects).objects
+
+
+def test_a_chunk_ends_with_an_object_of_enough_parts_and_its_model_call_runs_beside_the_next_crops(tiny_model_path):
+    """Objects of 5, 7 and 1 parts make chunks of 5, 7 and 1 rows (each model call beside the next object's crops);
+    with a thread beside, perceive runs each of the first two model calls there while it crops the next object,
+    and answers as one call of all the parts does."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    model = PartModel(tiny_model_path, intra_op_threads=1)
+    frame = _frame(_blocks(64, 64, 16))  # 16 segments
+    objects = [[1, 2, 3, 4, 5], [6, 7, 8, 9, 10, 11, 12], [13]]
+    perceiver = Perceiver(model)
+    assert [len(chunk) for chunk in perceiver.input_chunks(perceiver.preprocess(frame, objects))] == [5, 7, 1]
+    ran: list[str] = []
+
+    class Beside(ThreadPoolExecutor):
+        def submit(self, fn, /, *args, **kwargs):
+            ran.append(fn.__name__)
+            return super().submit(fn, *args, **kwargs)
+
+    with Beside(1) as beside:
+        answer = perceiver.perceive(frame, objects, beside=beside)
+    assert ran == ["predict", "predict"]  # the last call has no crops left to run beside it
+    whole = Perceiver(model, limits=Limits(chunk_parts=64)).inputs(perceiver.preprocess(frame, objects))
+    one_call = model.predict(whole)["full_part"]
+    probabilities = [p.probability for o in answer.objects for p in o.parts]
+    assert np.allclose(probabilities, one_call.max(axis=1), atol=1e-5)
+
+
+async def test_the_async_driver_crops_the_next_object_beside_each_model_call(tiny_model_path):
+    """perceive_async hands the next chunk's crops to ``offload`` while ``predict`` runs (both in flight at once),
+    and answers as perceive does."""
+    model = PartModel(tiny_model_path, intra_op_threads=1)
+    frame = _frame(_blocks(64, 64, 16))
+    objects = [[1, 2, 3, 4, 5], [6, 7, 8, 9, 10, 11, 12], [13]]
+    perceiver = Perceiver(model)
+    offloaded, in_flight, overlapped = [], set(), []
+
+    async def offload(fn, *args):
+        offloaded.append(fn.__name__)
+        if fn.__name__ == "_timed_next":
+            overlapped.append("predict" in in_flight)
+        return fn(*args)
+
+    async def predict(inputs):
+        in_flight.add("predict")
+        await asyncio.sleep(0)  # let the crops beside it start
+        in_flight.discard("predict")
+        return Prediction(model.predict(inputs), model_ms=0.0)
+
+    answer = await perceiver.perceive_async(frame, predict, offload, objects=objects)
+    assert offloaded.count("_timed_next") == 2 and overlapped == [True, True]
+    alone = perceiver.perceive(frame, objects)
+    assert [o.model_dump() for o in answer.objects] == [o.model_dump() for o in alone.objects]
 
 
 async def test_admission_refuses_past_the_queue_and_the_deadline():
