@@ -135,23 +135,27 @@ class HttpBackend:
 
 
 class OfflineBackend:
-    """The pipeline in-process (``Perceiver(PartModel(model_path))``), run in worker threads."""
+    """The pipeline in-process (``Perceiver(PartModel(model_path))``), run in worker threads, with one thread for
+    the work that runs beside a frame's own (its colour decode, its model calls: ``Perceiver.perceive(beside=...)``)."""
 
     def __init__(self, model_path: str | Path):
+        from concurrent.futures import ThreadPoolExecutor
+
         from service.model import PartModel
         from service.pipeline import Perceiver
 
         self.perceiver = Perceiver(PartModel(model_path))
+        self.beside = ThreadPoolExecutor(1, thread_name_prefix="beside")
 
     def perceive_sync(self, request: FrameRequest) -> PerceptionResponse:
         """One frame in the calling thread (also what each ``--engine ray`` actor runs)."""
-        return self.perceiver.perceive(encoded_frame(request))
+        return self.perceiver.perceive(encoded_frame(request), beside=self.beside)
 
     async def perceive(self, request: FrameRequest) -> PerceptionResponse:
         return await asyncio.to_thread(self.perceive_sync, request)
 
     async def aclose(self) -> None:
-        return None
+        self.beside.shutdown(wait=False)
 
 
 @dataclass
