@@ -4,6 +4,8 @@ PYTHON  ?= python3
 HOST    ?= 127.0.0.1
 PORT    ?= 8000
 MODEL   ?= models/part-perception.onnx
+# Perceive processes for `make serve`: one a core (docs/deploy.md; PROCESSES=0: the frames in the HTTP process).
+PROCESSES ?= $(shell nproc 2>/dev/null || echo 1)
 # The machine keeps a CPU build of torch on disk; point pip at it when present.
 PIP_FLAGS := $(if $(wildcard /opt/wheels),--find-links /opt/wheels,)
 BIN := $(VENV)/bin
@@ -26,7 +28,7 @@ $(VENV)/.dev: pyproject.toml | $(BIN)/pip
 
 ## Start the service on the shipped model at http://$(HOST):$(PORT)
 serve: $(VENV)/.runtime
-	$(BIN)/part-serve --host $(HOST) --port $(PORT) --model $(MODEL)
+	$(BIN)/part-serve --host $(HOST) --port $(PORT) --model $(MODEL) --perceive-processes $(PROCESSES)
 
 ## Lint and run the whole test suite
 test: $(VENV)/.dev
