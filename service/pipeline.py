@@ -289,10 +289,11 @@ class Perceiver:
         brings its own ``objects``, ``top_k`` and ``return_segmentation`` (the arguments override them). A
         frame without segments is segmented first (``timings_ms["segment"]``; the answer's ``segmentation``).
 
-        ``beside``: an executor (e.g. a thread pool of one) for the PNG work that can run beside the calling
-        thread's (the colour decode beside the depth's decode and segmentation of a frame sent without a mask,
-        the segmentation's encode beside the crops): OpenCV's PNG codecs release the interpreter lock, so a second
-        core shortens the frame. None: all of it here, one step after the other."""
+        ``beside``: an executor (e.g. a thread pool of one) for the work that can run beside the calling thread's
+        (the colour decode beside the depth's decode and segmentation of a frame sent without a mask, the
+        segmentation's encode beside the crops, each model call beside the next chunk's crops): OpenCV's PNG codecs
+        and onnxruntime release the interpreter lock, so a second core shortens the frame. None: all of it here,
+        one step after the other."""
         stages = self._stages(frame, objects, top_k, return_segmentation)
         result = None
         while True:
@@ -318,7 +319,8 @@ class Perceiver:
         """:meth:`perceive` for an event loop: ``offload(fn, *args)`` runs the CPU steps (e.g. in a thread pool),
         those up to the next model call in one call; PNG work side by side, one call each (the image decodes, or
         for a frame sent without a mask the colour decode beside the depth's decode and segmentation; the
-        segmentation's encode beside the first chunk's crops); ``predict(inputs)`` each model call.
+        segmentation's encode beside the first chunk's crops); ``predict(inputs)`` each model call, gathered with
+        the offloaded crops of the next chunk.
 
         One offloaded call per stretch of steps, not one per step: with a pool of two threads, handing each step
         to whichever thread is free moved the frame's arrays between the cores' caches and cost 2.3 ms of CPU a
@@ -381,16 +383,19 @@ class Perceiver:
         if encoded:
             segmentation, encode = encoded[0], []
         preprocess_ms += (time.perf_counter() - t0) * 1000
+        predicted = 0  # rows through the model so far
         while inputs is not None:
-            last = len(inputs) + sum(len(p["full_part"]) for p in parts) == prepared.rows
-            prediction, inputs, crops_ms = yield from self._predict_step(inputs, None if last else chunks)
+            predicted += len(inputs)
+            prediction, inputs, crops_ms = yield from self._predict_step(
+                inputs, None if predicted == prepared.rows else chunks
+            )
             preprocess_ms += crops_ms
             if not all(np.isfinite(v).all() for v in prediction.outputs.values()):
                 raise FieldError("options", "the frame's values are outside the model's numeric range")
             parts.append(prediction.outputs)
             model_ms += prediction.model_ms
             queue_ms += prediction.queue_ms
-        if sum(len(p["full_part"]) for p in parts) != prepared.rows:
+        if predicted != prepared.rows:
             raise RuntimeError("input_chunks made fewer rows than the frame's parts")
         timings.update(preprocess=preprocess_ms, queue=queue_ms, model=model_ms)
         outputs = {h: np.concatenate([p[h] for p in parts]) for h in parts[0]} if parts else self._no_outputs()

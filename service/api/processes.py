@@ -13,8 +13,9 @@ through the pipe took 4.3 ms against 0.45 ms for a small one: pickled, written a
 block can be made (``/dev/shm`` full or missing) the frame goes through the pipe, with a warning logged once.
 
 What the pool gives up: cross-request micro-batching (each process calls the model once per frame chunk). Each
-process keeps a thread for the PNG work of a frame that can run beside its own (the colour decode beside the
-depth's decode and segmentation, the segmentation's encode beside the crops), as the in-process driver does. The
+process keeps a thread for the work of a frame that can run beside its own (the colour decode beside the depth's
+decode and segmentation, the segmentation's encode beside the crops, each model call beside the next chunk's
+crops), as the in-process driver does. The
 processes start with the ``spawn`` method (onnxruntime's threads do not survive a fork) and load the model before
 the service reports ready (an app given its model object, ``create_app(model=...)``, starts them with its first
 request). A process that dies breaks the pool: the request in flight answers 503, and the next request gets a
@@ -24,6 +25,7 @@ fresh pool.
 from __future__ import annotations
 
 import asyncio
+import itertools
 import multiprocessing
 import os
 import threading
@@ -40,7 +42,7 @@ from service.results import PerceptionResponse
 
 _log = get_logger("processes")
 
-#: The perceiver of this process and its thread for PNG work beside the frame's (in a pool's child only).
+#: The perceiver of this process and its thread for the work beside the frame's own (in a pool's child only).
 _PERCEIVER: Perceiver | None = None
 _BESIDE: ThreadPoolExecutor | None = None
 
@@ -78,10 +80,8 @@ def _perceive_shared(
     the start of the shared-memory block named ``block``, of ``sizes`` bytes each. ``reuse``: the parent keeps the
     block for later frames, so it stays attached here (else it is closed once read)."""
     shared = _ATTACHED.pop(block, None) or SharedMemory(block)
-    ends = [0]
-    for size in sizes:
-        ends.append(ends[-1] + (size or 0))
-    rgb, depth, segments = (bytes(shared.buf[a:b]) for a, b in zip(ends, ends[1:], strict=False))
+    ends = itertools.accumulate((size or 0 for size in sizes), initial=0)
+    rgb, depth, segments = (bytes(shared.buf[a:b]) for a, b in itertools.pairwise(ends))
     if reuse:
         _ATTACHED[block] = shared
         while len(_ATTACHED) > _MOST_ATTACHED:  # the oldest: a block the parent has let go of, most likely
