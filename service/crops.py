@@ -97,6 +97,16 @@ def _window(image: np.ndarray, box: tuple[int, int, int]) -> np.ndarray:
     return out
 
 
+def _member(labels: np.ndarray, ids: np.ndarray) -> np.ndarray:
+    """``np.isin(labels, ids)`` for non-negative integer ``labels``: a table lookup (uint16 segment images: a
+    table of at most 65,536 entries) instead of a sort of the window's pixels."""
+    if labels.dtype.kind != "u" or labels.dtype.itemsize > 2:
+        return np.isin(labels, ids)
+    table = np.zeros(1 << (8 * labels.dtype.itemsize), dtype=bool)
+    table[ids[(ids >= 0) & (ids < table.size)]] = True
+    return table[labels]
+
+
 def _resize(image: np.ndarray, interpolation: int) -> np.ndarray:
     return cv2.resize(image, (CROP_SIZE, CROP_SIZE), interpolation=interpolation)
 
@@ -209,13 +219,13 @@ def crop_object(
     if ids.size == 0:
         raise ValueError("an object needs at least one segment id")
     if box is None:
-        box = crop_box(np.isin(segments, ids))
+        box = crop_box(_member(segments, ids))
     u0, v0, side = box
     index = nearest_index(side)
     sample = np.ix_(index, index)
 
     seg_win = _window(segments, box)
-    obj_win = np.isin(seg_win, ids)
+    obj_win = _member(seg_win, ids)
     obj_sampled = obj_win[sample]
 
     # Each channel's full-size window lives only while its channel is made: a frame-wide object's has millions
@@ -227,8 +237,8 @@ def crop_object(
     if normals and rows.size:  # normals only inside the object's sampled extent: 0 elsewhere anyway
         r, c = slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1)
         n = normals_at(z, intrinsics, v0 + index[r], u0 + index[c])
-        n[~obj_sampled[r, c] | np.isnan(n).any(axis=2)] = 0
-        dense[2:5, r, c] = n.transpose(2, 0, 1)
+        # Object pixels with a normal (a pixel without one is NaN in all three components); the rest stays 0.
+        np.copyto(dense[2:5, r, c], n.transpose(2, 0, 1), where=obj_sampled[r, c] & ~np.isnan(n[..., 0]))
 
     part_masks = _part_masks(seg_win, obj_win, ids)
     object_mask = obj_sampled | part_masks.any(axis=0)

@@ -171,11 +171,10 @@ def normals_at(
     cv2.patchNaNs(filled, 0.0)
     table = cv2.integral(filled, sdepth=cv2.CV_64F)
     common = int(np.argmax(np.bincount(sizes[has_normal])))
-    normals = np.empty((len(grid_rows), len(grid_cols), 3), dtype=np.float32)
+    inside = out[row_ok[0] : row_ok[-1] + 1, col_ok[0] : col_ok[-1] + 1]  # rows, cols non-decreasing: one block
     _grid_normals(
-        table, grid_rows, grid_cols, sizes, has_normal, common, wv1 - wv0 - 1, wu1 - wu0 - 1, crop[grid], normals
+        table, grid_rows, grid_cols, sizes, has_normal, common, wv1 - wv0 - 1, wu1 - wu0 - 1, crop[grid], inside
     )
-    out[np.ix_(row_ok, col_ok)] = normals
     return out
 
 
@@ -301,7 +300,7 @@ def _gradient_sums(
 
 
 @numba.njit(
-    "void(f8[:, :, ::1], i8[::1], i8[::1], i4[:, ::1], b1[:, ::1], i8, i8, i8, f4[:, :, :], f4[:, :, ::1])",
+    "void(f8[:, :, ::1], i8[::1], i8[::1], i4[:, ::1], b1[:, ::1], i8, i8, i8, f4[:, :, :], f4[:, :, :])",
     cache=True,
     nogil=True,
 )

@@ -171,3 +171,12 @@ def test_area_spans_are_those_of_opencvs_own_area_resize():
         assert np.array_equal(starts, weighs.argmax(axis=0)), side
         assert np.array_equal(weighs.sum(axis=0), ends - starts + 1), side
         assert np.array_equal(shared, np.flatnonzero(ends[:-1] == starts[1:])), side
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int32, np.int64])
+def test_member_equals_isin(dtype):
+    from service.crops import _member
+
+    labels = np.random.default_rng(0).integers(0, 200, size=(37, 53)).astype(dtype)
+    ids = np.array([0, 3, 199, 250, 70000], dtype=np.int64)  # ids beyond the dtype's range match nothing
+    assert np.array_equal(_member(labels, ids), np.isin(labels, ids))
