@@ -38,6 +38,12 @@ def test_frames_without_masks_are_scored_against_their_truth(tmp_path, tiny_mode
     assert set(summary["unmatched"]) <= {"fragment", "support or background", "across objects"}
     assert summary["part_pixels"] <= summary["part_pixels_bound"] + 1e-9  # no labelling beats the majority one
     assert summary["part_pixels_bound"] <= summary["part_pixels_covered"] <= 1.0
+    # over what the sensor measured: segments hold only pixels with a depth reading, so every right pixel has one
+    assert 0.0 <= summary["part_pixels_unmeasured"] < 1.0
+    measured_share = 1.0 - summary["part_pixels_unmeasured"]
+    assert summary["part_pixels_measured"] * measured_share == pytest.approx(summary["part_pixels"], abs=1e-9)
+    assert 0.0 < summary["recall_measured"] <= 1.0 and 0.0 < summary["precision_measured"] <= 1.0
+    assert "over what the sensor measured" in format_summary("x", summary)
     assert "| truth class |" in format_summary("x", summary)
     assert "where the misses are" in format_summary("x", summary)
     assert "objects found" in format_summary("x", summary)

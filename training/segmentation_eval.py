@@ -22,7 +22,11 @@ Figures (objects match at IoU >= 0.5 over pixels, each truth object to at most o
   another object or support with it), *split* otherwise; a predicted object matching none is a *fragment* when
   over half its pixels lie on one truth object, *support or background* when over half lie on none, else
   *across objects*; and the bound on per-pixel part accuracy that the segments set: the share of the 8 classes'
-  truth pixels covered by a segment, and right when each segment takes its majority truth part.
+  truth pixels covered by a segment, and right when each segment takes its majority truth part;
+- the same over what the sensor measured: the share of the 8 classes' truth pixels without a depth reading (an
+  object nearer than the sensor's range, a dark or glancing surface: no segmenter can label them from depth),
+  per-pixel full part over those with one, and objects found and precision with each truth object cut to its
+  pixels with a reading (scored when at least ``min_pixels`` of them remain).
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ import numpy as np
 
 from service.frame_folders import FrameFiles, list_frames, load_options
 from service.fusion import angular_error
+from service.imaging import decode_depth
 from service.labels import FULL_PARTS, UNKNOWN
 from service.model import PartModel
 from service.options import parse_options
@@ -78,6 +83,10 @@ class MaskFreeScores:
     rotation_errors: list[float] = field(default_factory=list)
     segment_ms: list[float] = field(default_factory=list)
     part_pixels_covered: int = 0  # ... of those, covered by a segment
+    part_pixels_measured: int = 0  # ... of those, with a depth reading
+    part_pixels_measured_right: int = 0  # ... and right
+    truth_measured: int = 0  # truth objects scored over their pixels with a depth reading
+    found_measured: int = 0
     part_pixels_bound: int = 0  # ... and right if each segment took its majority truth part
     missed: Counter = field(default_factory=Counter)  # "not covered" | "merged" | "split" -> truth objects
     unmatched: Counter = field(default_factory=Counter)  # "fragment" | "support or background" | "across objects"
@@ -111,6 +120,10 @@ class MaskFreeScores:
             "rotation_under_10": float((errors < 10).mean()) if errors.size else float("nan"),
             "part_pixels_covered": share(self.part_pixels_covered, self.part_pixels),
             "part_pixels_bound": share(self.part_pixels_bound, self.part_pixels),
+            "part_pixels_unmeasured": share(self.part_pixels - self.part_pixels_measured, self.part_pixels),
+            "part_pixels_measured": share(self.part_pixels_measured_right, self.part_pixels_measured),
+            "recall_measured": share(self.found_measured, self.truth_measured),
+            "precision_measured": share(self.found_measured, self.predicted),
             "missed": dict(self.missed),
             "unmatched": dict(self.unmatched),
             "objects": self.truth,
@@ -204,6 +217,15 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
     scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
     scores.part_pixels_covered += int((known & (segments > 0)).sum())
     scores.part_pixels_bound += part_accuracy(segments, np.where(known, truth.parts, 0))[0]
+    measured = decode_depth(encoded.depth, max_pixels=predicted.size) > 0
+    scores.part_pixels_measured += int((known & measured).sum())
+    scores.part_pixels_measured_right += int(
+        (part_label[segments][known & measured] == truth.parts[known & measured]).sum()
+    )
+    seen = overlap_by_id(predicted, np.where(measured, truth.instances, 0))
+    seen_matches = match_objects(iou_of_overlap(seen), seen.sum(axis=0), truth.objects, min_pixels)
+    scores.truth_measured += len(seen_matches)
+    scores.found_measured += sum(1 for best in seen_matches.values() if best)
 
 
 def match_objects(
@@ -281,6 +303,17 @@ def format_summary(name: str, summary: dict[str, Any]) -> str:
         f"| per-pixel part if every segment took its majority truth part (bound) | {100 * bound:.1f} % |",
         f"| ... pixels of the 8 classes covered by a segment | {100 * covered:.1f} % |",
     ]
+    if "part_pixels_measured" in summary:
+        lines += ["", "| over what the sensor measured (truth pixels with a depth reading) | value |", "|---|---:|"]
+        lines += [
+            f"| {label} | {100 * summary[key]:.1f} % |"
+            for label, key in (
+                ("truth pixels of the 8 classes without a depth reading", "part_pixels_unmeasured"),
+                ("per-pixel full part over those with one", "part_pixels_measured"),
+                ("objects found, each truth object cut to its pixels with a reading", "recall_measured"),
+                ("... predicted objects matching one of those (precision)", "precision_measured"),
+            )
+        ]
     lines += ["", "| truth class | objects | found | found, answered right | answers of the found (count) |"]
     lines += ["|---|---:|---:|---:|---|"]
     for cls, c in summary.get("per_class", {}).items():
