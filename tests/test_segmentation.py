@@ -243,7 +243,9 @@ def test_a_floor_seen_as_a_thin_band_below_a_wall_is_the_ground(fraction):
     box = ((-0.1, 2.15, 0.0), (0.1, 2.3, 0.25))
     depth, which = render([wall, box], cam=camera(height=1.5, tilt_deg=9.0))
     assert ((which == 0) & (depth > 0)).sum() < 0.05 * (depth > 0).sum()  # the floor: under 5% of the readings
-    seg = segment_frame(noisy(depth), INTR, SegmenterParams(ground_min_plane_fraction=fraction))
+    # The rule alone: the learned objectness would drop the band's pieces too.
+    params = SegmenterParams(ground_min_plane_fraction=fraction, min_object_probability=0)
+    seg = segment_frame(noisy(depth), INTR, params)
     scores = score_objects(object_ids(seg.segments, seg.objects), (which == 2).astype(np.int32))
     if fraction < 0.05:
         assert len(seg.planes) == 2 and scores.found == 1 and scores.predicted == 1, scores.summary()

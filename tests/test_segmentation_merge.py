@@ -10,13 +10,18 @@ import pytest
 from typer.testing import CliRunner
 
 from service.segmentation import SegmenterParams, segment_frame
-from service.segmentation.merge import FEATURES, MergeTrees, default_trees
+from service.segmentation.merge import FEATURES, default_trees
 from service.segmentation.scoring import object_ids, score_objects
+from service.segmentation.trees import BoostedTrees
 from tests.test_segmentation import BOX, INTR, TABLE, _real_frame, noisy, render
 
 #: A box behind BOX and beside it, 4 cm apart in 3-D: two objects the depth jump between them separates.
 BOX_BEHIND = ((0.24, 2.4, 0.0), (0.6, 2.8, 0.3))
 OFF = 2.0  # merge_min_probability above 1: the learned merge off
+
+
+def merge_trees(data: dict) -> BoostedTrees:
+    return BoostedTrees.from_dict(data, FEATURES, "merge")
 
 
 def stump(feature: str, threshold: float, low: float, high: float) -> dict:
@@ -27,11 +32,11 @@ def stump(feature: str, threshold: float, low: float, high: float) -> dict:
 
 
 def test_trees_give_the_sigmoid_of_their_leaves_and_round_trip():
-    trees = MergeTrees.from_dict(stump("gap_m", 0.1, 4.0, -4.0))
+    trees = merge_trees(stump("gap_m", 0.1, 4.0, -4.0))
     x = np.zeros((2, len(FEATURES)))
     x[:, FEATURES.index("gap_m")] = [0.05, 0.2]
     assert np.allclose(trees.probability(x), 1 / (1 + np.exp([-4.0, 4.0])))
-    again = MergeTrees.from_dict(json.loads(json.dumps(trees.to_dict())))
+    again = merge_trees(json.loads(json.dumps(trees.to_dict())))
     assert np.array_equal(again.probability(x), trees.probability(x))
 
 
@@ -49,7 +54,7 @@ def test_malformed_trees_are_refused(spoil):
     data = stump("gap_m", 0.1, 4.0, -4.0)
     spoil(data)
     with pytest.raises(ValueError, match="merge trees"):
-        MergeTrees.from_dict(data)
+        merge_trees(data)
 
 
 @pytest.mark.parametrize(
@@ -63,7 +68,7 @@ def test_malformed_trees_are_refused(spoil):
 def test_two_boxes_join_when_the_trees_give_their_pair_the_threshold(trees, threshold, objects):
     depth, which = render([BOX, BOX_BEHIND])
     params = SegmenterParams(merge_min_probability=threshold)
-    seg = segment_frame(noisy(depth), INTR, params, merge=MergeTrees.from_dict(trees))
+    seg = segment_frame(noisy(depth), INTR, params, merge=merge_trees(trees))
     assert len(seg.objects) == objects
     largest = object_ids(seg.segments, seg.objects) == 1
     assert (largest[which == 2].mean() > 0.8) == (objects == 1)  # the box behind is in the first object or not
@@ -138,7 +143,7 @@ def test_fit_merge_cli_writes_trees_the_segmenter_loads(tmp_path):
     out = tmp_path / "trees.json"
     result = CliRunner().invoke(app, ["fit-merge", "--frames", str(frames), "--out", str(out), "--trees", "5"])
     assert result.exit_code == 0, result.output
-    trees = MergeTrees.from_dict(json.loads(out.read_text()))
+    trees = merge_trees(json.loads(out.read_text()))
     assert trees.feature.shape[0] == 5
     missing = CliRunner().invoke(app, ["fit-merge", "--frames", str(tmp_path / "nowhere"), "--out", str(out)])
     assert missing.exit_code != 0 and "not a folder of frames" in missing.output

@@ -22,13 +22,15 @@ from training import data_engine
 from training.segmenter_masks import MASK_FROM_SEGMENTER, MASK_FROM_TRUTH, UNKNOWN_PART, segmenter_objects
 
 SINGLE_ON = dataclasses.replace(SINGLE, segmenter_masks=SegmenterParams())
+#: Every object the rules and the merge find, without the objectness: some match no truth object.
+ALL_OBJECTS = SegmenterParams(min_object_probability=0)
 ROOM_ON = data_engine.Settings(
     seed=2,
     counts={"train": 3, "val": 0, "test": 0},
     shard_size=3,
     scenes_kind="room",
     instances_per_kind=10,
-    segmenter_masks=SegmenterParams(),
+    segmenter_masks=ALL_OBJECTS,
 )
 _TRUTH_KEYS = ("dense", "object_mask", "part_masks", "part_label", "part_segment_id", "part_pixels", "scene_class")
 
@@ -147,7 +149,7 @@ def test_room_rows_match_truth_objects_and_keep_unmatched_as_unknown(room_on):
         # frames keep the corrupted-truth masks: their segment ids are those of the scene's truth rows
         truth_ids = arrays["part_segment_id"][np.isin(arrays["part_scene"], np.flatnonzero(mine & (source == 0)))]
         assert set(np.unique(frame_segments[frame_segments > 0]).tolist()) == set(truth_ids.tolist())
-        seg = segment_frame(depth_to_metres(depth), intr)
+        seg = segment_frame(depth_to_metres(depth), intr, ALL_OBJECTS)
         for row in np.flatnonzero(mine & (source == MASK_FROM_SEGMENTER)):
             rows_parts = np.flatnonzero(arrays["part_scene"] == row)
             ids = arrays["part_segment_id"][rows_parts].tolist()

@@ -427,6 +427,30 @@ def fit_merge(
 ) -> None:
     """Fit the segmenter's learned merge of neighbouring objects (service.segmentation.merge) on frames with
     per-pixel object truth, e.g. `part-train generate --scenes-kind room --scenes 0 --val-scenes N --frames`."""
+    _fit_segmenter_trees("merge", frames, out, model, trees, depth, min_leaf, seed)
+
+
+@app.command("fit-objectness")
+def fit_objectness(
+    frames: list[Path] = typer.Option(..., "--frames", help="Frame folders with NAME.instances.png (a val split)."),
+    out: Path = typer.Option(
+        Path("service/segmentation/objectness_trees.json"), "--out", help="Where the fitted trees go (JSON)."
+    ),
+    model: Path | None = typer.Option(None, "--model", help="Take the segmenter's parameters from this model."),
+    trees: int = typer.Option(150, "--trees", help="Boosted trees."),
+    depth: int = typer.Option(4, "--depth", help="Depth of each tree."),
+    min_leaf: int = typer.Option(20, "--min-leaf", help="Fewest objects in a leaf."),
+    seed: int = typer.Option(0, "--seed", help="Random seed of the fit."),
+) -> None:
+    """Fit the segmenter's learned objectness (service.segmentation.objectness: which objects after the merge are
+    whole objects) on frames with per-pixel object truth, e.g. `part-train generate --scenes-kind room --scenes 0
+    --val-scenes N --frames`."""
+    _fit_segmenter_trees("objectness", frames, out, model, trees, depth, min_leaf, seed)
+
+
+def _fit_segmenter_trees(
+    kind: str, frames: list[Path], out: Path, model: Path | None, trees: int, depth: int, min_leaf: int, seed: int
+) -> None:
     from service.segmentation import SegmenterParams
     from training.merge_fit import collect, fit_trees
 
@@ -441,16 +465,18 @@ def fit_merge(
             params = SegmenterParams.from_dict(PartModel(model).metadata.segmenter)
         except (ModelError, ValueError) as exc:
             _fail(f"cannot read the segmenter's parameters from {model}: {exc}")
-    x, y = collect(frames, params)
+    x, y = collect(frames, params, kind)
+    rows = "pairs" if kind == "merge" else "objects"
     if len(y) == 0:
-        _fail("the frames gave no pair of neighbouring objects (do they have NAME.instances.png?)")
+        _fail(f"the frames gave no {rows} (do they have NAME.instances.png?)")
     try:
-        fitted = fit_trees(x, y, trees=trees, depth=depth, min_leaf=min_leaf, seed=seed)
+        fitted = fit_trees(x, y, trees=trees, depth=depth, min_leaf=min_leaf, seed=seed, kind=kind)
     except ValueError as exc:
         _fail(str(exc))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(fitted.to_dict(), separators=(",", ":")) + "\n")
-    typer.echo(f"fitted {trees} trees on {len(y)} pairs ({int(y.sum())} of one object); wrote {out}")
+    positive = "of one object" if kind == "merge" else "whole objects"
+    typer.echo(f"fitted {trees} trees on {len(y)} {rows} ({int(y.sum())} {positive}); wrote {out}")
 
 
 @app.command()

@@ -3,7 +3,8 @@
 ``segment_frame(depth_m, intrinsics)`` works on a grid of ``patch_px`` square surface patches
 (``patches``): support planes by RANSAC with a least-squares refit (``planes``), objects as connected
 regions off the planes split at depth jumps (``objects``), pieces of one object joined by a learned merge
-(``merge``), parts by LCCP's convexity criterion (``parts``).
+(``merge``), objects that are likely fragments dropped by a learned objectness (``objectness``), parts by LCCP's
+convexity criterion (``parts``).
 The patch labels are then carried to the pixels: a pixel takes its patch's segment when it has a reading
 within the depth-jump threshold of the patch's depth, or, in a patch left out (one across an outline),
 the segment of the nearest neighbouring patch with one, within that threshold; pixels that lie on a support plane
@@ -25,14 +26,16 @@ import numpy as np
 
 from service.camera import Intrinsics
 from service.errors import FieldError
-from service.segmentation.merge import MergeTrees, default_trees, merge_objects
+from service.segmentation import objectness
+from service.segmentation.merge import default_trees, merge_objects
 from service.segmentation.objects import find_objects
 from service.segmentation.params import SegmenterParams
 from service.segmentation.parts import split_parts
 from service.segmentation.patches import PatchGrid, build_patches
 from service.segmentation.planes import Plane, find_planes, is_raised, near_planes
+from service.segmentation.trees import BoostedTrees
 
-__all__ = ["MergeTrees", "Plane", "SegmenterParams", "Segmentation", "segment_frame"]
+__all__ = ["BoostedTrees", "Plane", "SegmenterParams", "Segmentation", "segment_frame"]
 
 #: Depths beyond this (metres) count as no reading.
 _MAX_DEPTH_M = 1000.0
@@ -50,7 +53,7 @@ class Segmentation:
     objects: list[list[int]]
     #: The support planes found, the ground first, then in the order found (camera frame, metres).
     planes: list[Plane]
-    #: Milliseconds per stage: patches, planes, objects, merge, parts, pixels, total.
+    #: Milliseconds per stage: patches, planes, objects, merge (the learned merge and objectness), parts, pixels, total.
     timings_ms: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -63,10 +66,12 @@ def segment_frame(
     intrinsics: Intrinsics,
     params: SegmenterParams = SegmenterParams(),
     intensity: np.ndarray | None = None,
-    merge: MergeTrees | None = None,
+    merge: BoostedTrees | None = None,
+    objectness_trees: BoostedTrees | None = None,
 ) -> Segmentation:
     """Segment one frame. ``depth_m``: (H, W) float camera-frame depth in metres, NaN or <= 0 = no reading.
-    ``merge``: the learned merge's trees (``service.segmentation.merge``; None: the ones shipped with the service).
+    ``merge``, ``objectness_trees``: the learned merge's and objectness' trees (``service.segmentation.merge``,
+    ``service.segmentation.objectness``; None: the ones shipped with the service).
 
     ``intensity`` (H, W) is accepted for callers that have it and checked for shape; the segmentation is
     geometric and does not use it. Raises ``service.errors.FieldError`` naming ``depth`` for a depth
@@ -87,6 +92,8 @@ def segment_frame(
     grid, planes, n_objects, objects = rule_objects(z, intrinsics, params, lap)
     trees = default_trees() if merge is None else merge
     n_objects, objects = merge_objects(grid, objects, n_objects, planes, trees, params.merge_min_probability)
+    keep_trees = objectness.default_trees() if objectness_trees is None else objectness_trees
+    n_objects, objects = objectness.drop_unlikely(grid, objects, n_objects, planes, params, keep_trees)
     lap("merge")
     patch_segments, object_ids = split_parts(grid, objects, n_objects, params, planes[0] if planes else None)
     lap("parts")

@@ -1,14 +1,14 @@
 """Learned merge of neighbouring objects: pieces of one object that the rules of ``objects`` left apart.
 
-The rules join pieces with one kind of evidence each (a leg under a top, a post under a belly, two halves behind
-an occluder); what remains apart are pieces whose evidence is spread over several cues at once. For every pair
-of objects within ``MERGE_REACH_PATCHES`` of each other in the image, :func:`pair_features` measures those cues
-(sizes, 3-D gap, heights above the ground, footprints on it, depth order, how level their surfaces are, image
-overlap), and a small gradient-boosted tree ensemble (:class:`MergeTrees`, fitted on room frames of instances
-seen in training by ``training.merge_fit``) gives the probability that both lie on one truth object. Pairs at
-or above ``SegmenterParams.merge_min_probability`` join (transitively). The threshold travels in the model file's
-metadata with the other parameters; the trees ship with the service (``merge_trees.json``), as the rules' code
-does, and ``segment_frame(..., merge=...)`` takes others.
+The rules join pieces with one kind of evidence each (a leg under a top, a post under a belly, two halves behind an
+occluder); what remains apart are pieces whose evidence is spread over several cues at once. For every pair of
+objects within ``MERGE_REACH_PATCHES`` of each other in the image, :func:`pair_features` measures those cues (sizes,
+3-D gap, heights above the ground, footprints on it, depth order, how level their surfaces are, image overlap), and
+a small gradient-boosted tree ensemble (``service.segmentation.trees.BoostedTrees``, fitted on room frames of
+instances seen in training by ``training.merge_fit``) gives the probability that both lie on one truth object. Pairs
+at or above ``SegmenterParams.merge_min_probability`` join (transitively). The threshold travels in the model file's
+metadata with the other parameters; the trees ship with the service (``merge_trees.json``), as the rules' code does,
+and ``segment_frame(..., merge=...)`` takes others.
 
 Camera frame (OpenCV, metres); heights are distances above the ground plane (the first plane), metres.
 """
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import functools
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,7 @@ from service.segmentation.graph import relabel
 from service.segmentation.objects import _closest_distance, _groups, _neighbour_pairs, _plane_axes
 from service.segmentation.patches import PatchGrid
 from service.segmentation.planes import Plane
+from service.segmentation.trees import BoostedTrees
 
 #: Pairs of objects within this many patches of each other in the image are candidates.
 MERGE_REACH_PATCHES = 8
@@ -52,88 +52,10 @@ FEATURES = (
 _DEFAULT_FILE = Path(__file__).with_name("merge_trees.json")
 
 
-@dataclass(frozen=True)
-class MergeTrees:
-    """A binary gradient-boosted ensemble of regression trees: probability = sigmoid(``init`` + ``rate`` *
-    the sum of each tree's leaf value). Trees as (T, N) arrays over their nodes: ``feature`` index (-1 at a
-    leaf), ``threshold`` (go left when the feature is <= it), ``left`` / ``right`` child node, ``value``."""
-
-    features: tuple[str, ...]
-    init: float
-    rate: float
-    feature: np.ndarray
-    threshold: np.ndarray
-    left: np.ndarray
-    right: np.ndarray
-    value: np.ndarray
-    depth: int
-
-    def to_dict(self) -> dict:
-        return {
-            "features": list(self.features),
-            "init": self.init,
-            "rate": self.rate,
-            "depth": self.depth,
-            "trees": [
-                {k: getattr(self, k)[t].tolist() for k in ("feature", "threshold", "left", "right", "value")}
-                for t in range(self.feature.shape[0])
-            ],
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict) -> MergeTrees:
-        """Trees from :meth:`to_dict` output; ValueError when they do not fit :data:`FEATURES` or are malformed."""
-        try:
-            features = tuple(data["features"])
-            if features != FEATURES:
-                raise ValueError(f"merge trees are for features {list(features)}, this service computes {FEATURES}")
-            trees = data["trees"]
-            size = max(len(t["feature"]) for t in trees)
-
-            def stack(key, fill, dtype):
-                out = np.full((len(trees), size), fill, dtype=dtype)
-                for i, t in enumerate(trees):
-                    out[i, : len(t[key])] = t[key]
-                return out
-
-            merged = cls(
-                features,
-                float(data["init"]),
-                float(data["rate"]),
-                stack("feature", -1, np.int64),
-                stack("threshold", 0.0, np.float64),
-                stack("left", -1, np.int64),
-                stack("right", -1, np.int64),
-                stack("value", 0.0, np.float64),
-                int(data["depth"]),
-            )
-        except (KeyError, TypeError, IndexError) as exc:
-            raise ValueError(f"malformed merge trees: {exc!r}") from None
-        inner = merged.feature >= 0
-        if (merged.feature >= len(FEATURES)).any() or ((merged.left >= size) | (merged.right >= size)).any():
-            raise ValueError("malformed merge trees: a node refers to a feature or child that does not exist")
-        if (inner & ((merged.left < 0) | (merged.right < 0))).any() or not np.isfinite(merged.threshold).all():
-            raise ValueError("malformed merge trees: an inner node lacks a child or a finite threshold")
-        return merged
-
-    def probability(self, x: np.ndarray) -> np.ndarray:
-        """(P,) probability that each pair of ``x`` (P, len(FEATURES)) lies on one object."""
-        trees = np.arange(self.feature.shape[0])[:, None]
-        node = np.zeros((self.feature.shape[0], x.shape[0]), dtype=np.int64)
-        pairs = np.arange(x.shape[0])[None, :]
-        for _ in range(self.depth):
-            f = self.feature[trees, node]
-            inner = f >= 0
-            go_left = x[pairs, np.maximum(f, 0)] <= self.threshold[trees, node]
-            node = np.where(inner, np.where(go_left, self.left[trees, node], self.right[trees, node]), node)
-        raw = self.init + self.rate * self.value[trees, node].sum(axis=0)
-        return 1.0 / (1.0 + np.exp(-raw))
-
-
 @functools.cache
-def default_trees() -> MergeTrees:
+def default_trees() -> BoostedTrees:
     """The trees shipped with the service (``merge_trees.json``)."""
-    return MergeTrees.from_dict(json.loads(_DEFAULT_FILE.read_text()))
+    return BoostedTrees.from_dict(json.loads(_DEFAULT_FILE.read_text()), FEATURES, "merge")
 
 
 def pair_features(grid: PatchGrid, labels: np.ndarray, count: int, ground: Plane) -> tuple[np.ndarray, np.ndarray]:
@@ -195,7 +117,7 @@ def pair_features(grid: PatchGrid, labels: np.ndarray, count: int, ground: Plane
 
 
 def merge_objects(
-    grid: PatchGrid, labels: np.ndarray, count: int, planes: list[Plane], trees: MergeTrees, min_probability: float
+    grid: PatchGrid, labels: np.ndarray, count: int, planes: list[Plane], trees: BoostedTrees, min_probability: float
 ) -> tuple[int, np.ndarray]:
     """(count, (R, C) object ids 1..count) with the pairs the trees give at least ``min_probability`` joined;
     unchanged without a ground plane, with fewer than two objects, or at ``min_probability`` > 1."""
