@@ -26,7 +26,6 @@ Camera frame (OpenCV): x right, y down, z forward; metres. Pixels (u, v) = (colu
 from __future__ import annotations
 
 import cv2
-import numba
 import numpy as np
 
 from service.camera import Intrinsics, back_project
@@ -167,14 +166,20 @@ def normals_at(
     if not has_normal.any():
         return out
 
+    # Windows of the most common size as sums over grid rows and columns; the others one by one.
     filled = crop.copy()
     cv2.patchNaNs(filled, 0.0)
     table = cv2.integral(filled, sdepth=cv2.CV_64F)
+    limits = (1, wv1 - wv0 - 1), (1, wu1 - wu0 - 1)
     common = int(np.argmax(np.bincount(sizes[has_normal])))
+    sum_x, sum_y = _grid_window_sums(table, grid_rows, grid_cols, common, *limits)
+    vv, uu = np.nonzero(has_normal & (sizes != common))
+    if len(vv):
+        sum_x[vv, uu], sum_y[vv, uu] = _integral_window_sums(
+            table.reshape(-1, 3), table.shape[1], grid_rows[vv], grid_cols[uu], sizes[vv, uu], *limits
+        )
     inside = out[row_ok[0] : row_ok[-1] + 1, col_ok[0] : col_ok[-1] + 1]  # rows, cols non-decreasing: one block
-    _grid_normals(
-        table, grid_rows, grid_cols, sizes, has_normal, common, wv1 - wv0 - 1, wu1 - wu0 - 1, crop[grid], inside
-    )
+    _oriented_normals(sum_x, sum_y, crop[grid], has_normal, inside)
     return out
 
 
@@ -299,59 +304,29 @@ def _gradient_sums(
     return sum_x, sum_y
 
 
-@numba.njit(
-    "void(f8[:, :, ::1], i8[::1], i8[::1], i4[:, ::1], b1[:, ::1], i8, i8, i8, f4[:, :, :], f4[:, :, :])",
-    cache=True,
-    nogil=True,
-)
-def _grid_normals(table, rows, cols, sizes, has_normal, common, row_hi, col_hi, points, out):
-    """Writes into ``out`` (len(rows), len(cols), 3) float32 the unit normals of the windows centred on the grid
-    ``rows`` x ``cols``: :func:`_integral_window_sums` of each window (size ``sizes[i, j]``, none where
-    ``has_normal`` is False), then :func:`_oriented_normals` of them with ``points`` (the grid's points), NaN
-    where there is no normal. ``table``: the (R + 1, C + 1, 3) float64 integral image; windows are clipped to rows
-    ``[1, row_hi]`` and columns ``[1, col_hi]`` of it.
+def _grid_window_sums(
+    table: np.ndarray,
+    rows: np.ndarray,
+    cols: np.ndarray,
+    size: int,
+    row_limits: tuple[int, int],
+    col_limits: tuple[int, int],
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_integral_window_sums` of windows of one ``size`` centred on the grid ``rows`` x ``cols``,
+    (len(rows), len(cols), 3) float32 each; ``table``: the (R + 1, C + 1, 3) float64 integral image.
 
-    The same float operations in the same order as those two functions, so the same normals to the bit, except
-    that windows of the ``common`` size difference the table's rows before its columns (the order of the grid
-    sums this loop replaced; the normals are unchanged to the bit). One pass over the grid, compiled by numba:
-    no (N, 3) gathers of window corners, no float64 temporaries.
+    A window's rows depend on its grid row only and its columns on its grid column only, so the box sums
+    are differences of integral-image rows gathered once per grid row, then sampled per grid column.
     """
-    sx = np.empty(3, dtype=np.float32)
-    sy = np.empty(3, dtype=np.float32)
-    for i in range(sizes.shape[0]):
-        for j in range(sizes.shape[1]):
-            length = np.float32(0)
-            if has_normal[i, j]:
-                s = sizes[i, j]
-                top, left = rows[i] - s // 2, cols[j] - s // 2
-                b, r = min(max(top + s, 1), row_hi), min(max(left + s, 1), col_hi)
-                t, lf = min(max(top, 1), row_hi), min(max(left, 1), col_hi)
-                for k in range(3):
-                    if s == common:
-                        sx[k] = (
-                            (table[b, r + 1, k] - table[t, r + 1, k]) - (table[b, lf + 1, k] - table[t, lf + 1, k])
-                        ) - ((table[b, r - 1, k] - table[t, r - 1, k]) - (table[b, lf - 1, k] - table[t, lf - 1, k]))
-                        sy[k] = (
-                            (table[b + 1, r, k] - table[t + 1, r, k]) - (table[b - 1, r, k] - table[t - 1, r, k])
-                        ) - ((table[b + 1, lf, k] - table[t + 1, lf, k]) - (table[b - 1, lf, k] - table[t - 1, lf, k]))
-                    else:
-                        sx[k] = (
-                            (table[b, r + 1, k] + table[t, lf + 1, k]) - (table[t, r + 1, k] + table[b, lf + 1, k])
-                        ) - ((table[b, r - 1, k] + table[t, lf - 1, k]) - (table[t, r - 1, k] + table[b, lf - 1, k]))
-                        sy[k] = (
-                            (table[b + 1, r, k] + table[t + 1, lf, k]) - (table[t + 1, r, k] + table[b + 1, lf, k])
-                        ) - ((table[b - 1, r, k] + table[t - 1, lf, k]) - (table[t - 1, r, k] + table[b - 1, lf, k]))
-                nx = sy[1] * sx[2] - sy[2] * sx[1]
-                ny = sy[2] * sx[0] - sy[0] * sx[2]
-                nz = sy[0] * sx[1] - sy[1] * sx[0]
-                length = np.sqrt(nx * nx + ny * ny + nz * nz)
-            if not length > 0:
-                out[i, j, 0] = out[i, j, 1] = out[i, j, 2] = np.nan
-                continue
-            scale = np.float32(1) / length
-            if nx * points[i, j, 0] + ny * points[i, j, 1] + nz * points[i, j, 2] > 0:
-                scale = -scale
-            out[i, j, 0], out[i, j, 1], out[i, j, 2] = nx * scale, ny * scale, nz * scale
+    top = np.clip(rows - size // 2, *row_limits)
+    bottom = np.clip(rows - size // 2 + size, *row_limits)
+    left = np.clip(cols - size // 2, *col_limits)
+    right = np.clip(cols - size // 2 + size, *col_limits)
+    rows_x = table[bottom] - table[top]  # (len(rows), C + 1, 3): column sums over each window's rows
+    sum_x = (rows_x[:, right + 1] - rows_x[:, left + 1]) - (rows_x[:, right - 1] - rows_x[:, left - 1])
+    rows_y = (table[bottom + 1] - table[top + 1]) - (table[bottom - 1] - table[top - 1])
+    sum_y = rows_y[:, right] - rows_y[:, left]
+    return sum_x.astype(np.float32), sum_y.astype(np.float32)
 
 
 def _integral_window_sums(
