@@ -207,7 +207,8 @@ THIN_TOP_TABLE = [((-0.4, 2.4, 0.65), (0.4, 3.0, 0.7))] + [
 def test_a_tables_far_legs_under_its_top_seen_edge_on_join_it(gap_m):
     cam = camera(height=0.75, tilt_deg=10.0)  # the top's upper face at a grazing angle: its front face shows
     depth, which = render(THIN_TOP_TABLE, cam=cam)
-    seg = segment_frame(noisy(depth), INTR, SegmenterParams(post_gap_m=gap_m))
+    # The rule alone: the learned objectness drops legs left on their own too.
+    seg = segment_frame(noisy(depth), INTR, SegmenterParams(post_gap_m=gap_m, min_object_probability=0))
     scores = score_objects(object_ids(seg.segments, seg.objects), (which > 0).astype(np.int32))
     if gap_m:
         assert scores.found == 1 and scores.predicted == 1, scores.summary()

@@ -31,7 +31,7 @@ def test_features_measure_each_object():
     depth, _ = render([BOX, OTHER])
     params = SegmenterParams()
     grid, planes, count, labels = rule_objects(_check_depth(noisy(depth), params), INTR, params)
-    x = object_features(grid, labels, count, planes, params)
+    x = object_features(grid, labels, count, planes, np.zeros(count + 1), params)
     assert x.shape == (count, len(FEATURES)) == (2, len(FEATURES)) and np.isfinite(x).all()
     f = {name: x[:, k] for k, name in enumerate(FEATURES)}
     pixels = np.bincount(labels.ravel(), weights=grid.pixel_count.ravel())[1:]

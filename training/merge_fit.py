@@ -71,14 +71,14 @@ def frame_objects(files, params: SegmenterParams) -> tuple[np.ndarray, np.ndarra
     if found is None:
         return None
     grid, planes, count, labels, centre = found
-    count, labels = merge_objects(grid, labels, count, planes, default_trees(), params.merge_min_probability)
+    count, labels, denied = merge_objects(grid, labels, count, planes, default_trees(), params.merge_min_probability)
     if count == 0 or not planes:
         return None
     overlap = overlap_by_id(labels, centre)  # (count + 1, truth ids + 1) patches of each object on each truth id
     union = overlap.sum(axis=1)[:, None] + overlap.sum(axis=0)[None, :] - overlap
     iou = overlap / np.maximum(union, 1)
     whole = iou[1:, 1:].max(axis=1, initial=0.0) >= 0.5
-    return objectness.object_features(grid, labels, count, planes, params), whole
+    return objectness.object_features(grid, labels, count, planes, denied, params), whole
 
 
 def collect(folders: list[Path], params: SegmenterParams, kind: str = "merge") -> tuple[np.ndarray, np.ndarray]:

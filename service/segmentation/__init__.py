@@ -91,9 +91,9 @@ def segment_frame(
 
     grid, planes, n_objects, objects = rule_objects(z, intrinsics, params, lap)
     trees = default_trees() if merge is None else merge
-    n_objects, objects = merge_objects(grid, objects, n_objects, planes, trees, params.merge_min_probability)
+    n_objects, objects, denied = merge_objects(grid, objects, n_objects, planes, trees, params.merge_min_probability)
     keep_trees = objectness.default_trees() if objectness_trees is None else objectness_trees
-    n_objects, objects = objectness.drop_unlikely(grid, objects, n_objects, planes, params, keep_trees)
+    n_objects, objects = objectness.drop_unlikely(grid, objects, n_objects, planes, denied, params, keep_trees)
     lap("merge")
     patch_segments, object_ids = split_parts(grid, objects, n_objects, params, planes[0] if planes else None)
     lap("parts")

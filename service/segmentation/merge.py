@@ -118,15 +118,17 @@ def pair_features(grid: PatchGrid, labels: np.ndarray, count: int, ground: Plane
 
 def merge_objects(
     grid: PatchGrid, labels: np.ndarray, count: int, planes: list[Plane], trees: BoostedTrees, min_probability: float
-) -> tuple[int, np.ndarray]:
-    """(count, (R, C) object ids 1..count) with the pairs the trees give at least ``min_probability`` joined;
-    unchanged without a ground plane, with fewer than two objects, or at ``min_probability`` > 1."""
+) -> tuple[int, np.ndarray, np.ndarray]:
+    """(count, (R, C) object ids 1..count, the denied merges) with the pairs the trees give at least
+    ``min_probability`` joined; unchanged without a ground plane, with fewer than two objects, or at
+    ``min_probability`` > 1. The denied merges: per object id (count + 1,) the highest probability the trees gave a
+    pair of its pieces with pieces of another object (0 without such a pair): how nearly it joined a neighbour."""
     if count < 2 or not planes or min_probability > 1:
-        return count, labels
+        return count, labels, np.zeros(count + 1)
     pairs, x = pair_features(grid, labels, count, planes[0])
-    join = pairs[trees.probability(x) >= min_probability] if len(pairs) else pairs
-    if len(join) == 0:
-        return count, labels
+    if len(pairs) == 0:
+        return count, labels, np.zeros(count + 1)
+    p = trees.probability(x)
     parent = np.arange(count + 1)
 
     def root(k: int) -> int:
@@ -134,7 +136,15 @@ def merge_objects(
             k = parent[k]
         return k
 
-    for a, b in join:
+    for a, b in pairs[p >= min_probability]:
         ra, rb = root(int(a)), root(int(b))
         parent[max(ra, rb)] = min(ra, rb)
-    return relabel(labels, np.array([root(k) for k in range(count + 1)]))
+    count, merged = relabel(labels, np.array([root(k) for k in range(len(parent))]))
+    new_id = np.zeros(len(parent), dtype=np.int64)
+    new_id[labels.ravel()] = merged.ravel()  # each piece's object (0 stays 0)
+    a, b = new_id[pairs[:, 0]], new_id[pairs[:, 1]]
+    apart = a != b
+    denied = np.zeros(count + 1)
+    np.maximum.at(denied, a[apart], p[apart])
+    np.maximum.at(denied, b[apart], p[apart])
+    return count, merged, denied

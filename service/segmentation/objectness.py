@@ -3,12 +3,12 @@
 What the rules and the merge leave as an object is not always one: a table's legs under a top cut off by the image
 border, an animal's leg apart from its body, a strip of floor or wall the plane fit missed. For every object
 :func:`object_features` measures its size, how it lies in the frame and above the ground (the ground plane: the
-first plane), how level and how thick it is and how much larger its largest neighbour is, and a gradient-boosted
-tree ensemble (:class:`~service.segmentation.trees.BoostedTrees`, fitted by ``training.merge_fit`` on room frames of
-instances seen in training) gives the probability that it matches a truth object (IoU >= 0.5). Objects under
-``SegmenterParams.min_object_probability`` are dropped (0 = none). The threshold travels in the model file's
-metadata with the other parameters; the trees ship with the service (``objectness_trees.json``), as the merge's do,
-and ``segment_frame(..., objectness_trees=...)`` takes others.
+first plane), how level and how thick it is, how much larger its largest neighbour is and how nearly the learned
+merge joined it to one, and a gradient-boosted tree ensemble (:class:`~service.segmentation.trees.BoostedTrees`,
+fitted by ``training.merge_fit`` on room frames of instances seen in training) gives the probability that it matches
+a truth object (IoU >= 0.5). Objects under ``SegmenterParams.min_object_probability`` are dropped (0 = none). The
+threshold travels in the model file's metadata with the other parameters; the trees ship with the service
+(``objectness_trees.json``), as the merge's do, and ``segment_frame(..., objectness_trees=...)`` takes others.
 
 Camera frame (OpenCV, metres); heights are distances above the ground plane, metres; sizes in pixels of the frame.
 """
@@ -49,6 +49,7 @@ FEATURES = (
     "cols_share",  # ... columns
     "top_row_share",  # its first row over the frame's rows
     "bottom_row_share",  # one past its last row over the frame's rows
+    "denied_merge",  # the highest probability the learned merge gave it with an object it did not join
 )
 _DEFAULT_FILE = Path(__file__).with_name("objectness_trees.json")
 
@@ -60,10 +61,16 @@ def default_trees() -> BoostedTrees:
 
 
 def object_features(
-    grid: PatchGrid, labels: np.ndarray, count: int, planes: list[Plane], params: SegmenterParams
+    grid: PatchGrid,
+    labels: np.ndarray,
+    count: int,
+    planes: list[Plane],
+    denied: np.ndarray,
+    params: SegmenterParams,
 ) -> np.ndarray:
     """(count, len(FEATURES)) float64 features of the objects 1..count of ``labels`` (R, C), each with patches;
-    ``planes``: the support planes, the ground first (at least one)."""
+    ``planes``: the support planes, the ground first (at least one); ``denied``: the merge's denied merges
+    (``merge.merge_objects``), (count + 1,)."""
     rows, cols = labels.shape
     order, starts = _groups(labels, count)
     cells = order[starts[1] : starts[count + 1]]  # the objects' patches, object by object
@@ -108,6 +115,7 @@ def object_features(
             (col1 - col0) / cols,
             row0 / rows,
             row1 / rows,
+            denied[1:],
         ],
         axis=1,
     )
@@ -119,14 +127,16 @@ def drop_unlikely(
     labels: np.ndarray,
     count: int,
     planes: list[Plane],
+    denied: np.ndarray,
     params: SegmenterParams,
     trees: BoostedTrees,
 ) -> tuple[int, np.ndarray]:
     """(count, (R, C) object ids 1..count) without the objects the trees give under ``min_object_probability``;
-    unchanged at 0, without objects or without a ground plane."""
+    unchanged at 0, without objects or without a ground plane. ``denied``: the merge's denied merges."""
     if params.min_object_probability <= 0 or count == 0 or not planes:
         return count, labels
-    keep = trees.probability(object_features(grid, labels, count, planes, params)) >= params.min_object_probability
+    x = object_features(grid, labels, count, planes, denied, params)
+    keep = trees.probability(x) >= params.min_object_probability
     if keep.all():
         return count, labels
     return relabel(labels, np.concatenate([[0], np.where(keep, np.arange(1, count + 1), 0)]))

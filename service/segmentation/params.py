@@ -130,7 +130,7 @@ class SegmenterParams:
     merge_min_probability: float = 0.6
     #: After the merge, an object is dropped when the learned objectness (``service.segmentation.objectness``) gives
     #: it less than this probability of being a whole object (0 = off).
-    min_object_probability: float = 0.2
+    min_object_probability: float = 0.15
     #: A further plane not parallel to the first is a wall only when at most this share of the valid patches lies
     #: more than ``wall_behind_m`` behind it (nothing is seen through a wall; the floor beyond a cupboard's front).
     wall_max_behind_fraction: float = 0.02
