@@ -147,3 +147,20 @@ def test_fit_merge_cli_writes_trees_the_segmenter_loads(tmp_path):
     assert trees.feature.shape[0] == 5
     missing = CliRunner().invoke(app, ["fit-merge", "--frames", str(tmp_path / "nowhere"), "--out", str(out)])
     assert missing.exit_code != 0 and "not a folder of frames" in missing.output
+
+
+def test_the_merge_reports_how_nearly_each_object_joined_a_neighbour():
+    from service.segmentation import _check_depth, rule_objects
+    from service.segmentation.merge import merge_objects
+
+    depth, _ = render([BOX, BOX_BEHIND])
+    params = SegmenterParams()
+    grid, planes, count, labels = rule_objects(_check_depth(noisy(depth), params), INTR, params)
+    assert count == 2
+    apart = merge_trees(stump("gap_m", 0.1, -1.0, -1.0))  # every pair: sigmoid(-1), under the threshold
+    n, merged, denied = merge_objects(grid, labels, count, planes, apart, 0.5)
+    assert n == 2 and np.array_equal(merged, labels)
+    assert denied[1:] == pytest.approx([1 / (1 + np.e)] * 2) and denied[0] == 0
+    joined = merge_trees(stump("gap_m", 0.1, 6.0, 6.0))
+    n, merged, denied = merge_objects(grid, labels, count, planes, joined, 0.5)
+    assert n == 1 and (merged[labels > 0] == 1).all() and not denied.any()  # nothing left apart
