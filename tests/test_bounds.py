@@ -5,6 +5,7 @@ inputs made in chunks, and admission control (a full queue and a passed deadline
 from __future__ import annotations
 
 import asyncio
+import gc
 import io
 import time
 from pathlib import Path
@@ -248,18 +249,25 @@ async def test_a_client_that_resends_before_its_turn_is_refused_at_its_turn(app)
     state.admission.max_retry_after_s = 0.3  # every turn within 0.3 s: a short test
     files = multipart(encode_frame(synthetic_frame(64, 64)))
     eager, patient = (httpx.ASGITransport(app=app, client=("127.0.0.1", port)) for port in (6001, 6002))
-    async with state.admission.admit(), httpx.AsyncClient(transport=eager, base_url="http://test") as client:
-        t0 = time.perf_counter()
-        first = await client.post("/v1/perceive", **files)
-        refused_s = time.perf_counter() - t0
-        turn_s = int(first.headers["retry-after-ms"]) / 1000
-        t0 = time.perf_counter()
-        again = await client.post("/v1/perceive", **files)  # at once, not waiting its Retry-After
-        held_s = time.perf_counter() - t0
-        async with httpx.AsyncClient(transport=patient, base_url="http://test") as other:
+    gc.collect()
+    # The timings below are of the admission, not of a collection of the whole suite's heap: in one full run a
+    # first refusal took 0.295 s, where alone it takes milliseconds.
+    gc.disable()
+    try:
+        async with state.admission.admit(), httpx.AsyncClient(transport=eager, base_url="http://test") as client:
             t0 = time.perf_counter()
-            other_first = await other.post("/v1/perceive", **files)
-            other_s = time.perf_counter() - t0
+            first = await client.post("/v1/perceive", **files)
+            refused_s = time.perf_counter() - t0
+            turn_s = int(first.headers["retry-after-ms"]) / 1000
+            t0 = time.perf_counter()
+            again = await client.post("/v1/perceive", **files)  # at once, not waiting its Retry-After
+            held_s = time.perf_counter() - t0
+            async with httpx.AsyncClient(transport=patient, base_url="http://test") as other:
+                t0 = time.perf_counter()
+                other_first = await other.post("/v1/perceive", **files)
+                other_s = time.perf_counter() - t0
+    finally:
+        gc.enable()
     assert first.status_code == again.status_code == other_first.status_code == 503
     assert 0.1 <= turn_s <= 0.3
     assert refused_s < turn_s / 2 and other_s < turn_s / 2  # a first refusal is answered at once
