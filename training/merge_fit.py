@@ -27,8 +27,12 @@ from service.frame_folders import list_frames, load_options
 from service.options import parse_options
 from service.segmentation import SegmenterParams, _check_depth, objectness, rule_objects
 from service.segmentation.merge import FEATURES, default_trees, merge_objects, pair_features
-from service.segmentation.scoring import overlap_by_id
+from service.segmentation.scoring import iou_of_overlap, overlap_by_id
 from service.segmentation.trees import BoostedTrees
+from training.segmentation_eval import MATCH_IOU
+
+#: The features of each kind of trees.
+_FEATURES = {"merge": FEATURES, "objectness": objectness.FEATURES}
 
 
 def _rule_objects_and_truth(files, params: SegmenterParams):
@@ -74,17 +78,15 @@ def frame_objects(files, params: SegmenterParams) -> tuple[np.ndarray, np.ndarra
     count, labels, denied = merge_objects(grid, labels, count, planes, default_trees(), params.merge_min_probability)
     if count == 0 or not planes:
         return None
-    overlap = overlap_by_id(labels, centre)  # (count + 1, truth ids + 1) patches of each object on each truth id
-    union = overlap.sum(axis=1)[:, None] + overlap.sum(axis=0)[None, :] - overlap
-    iou = overlap / np.maximum(union, 1)
-    whole = iou[1:, 1:].max(axis=1, initial=0.0) >= 0.5
+    iou = iou_of_overlap(overlap_by_id(labels, centre))  # (count + 1, truth ids + 1), over patches
+    whole = iou[1:, 1:].max(axis=1, initial=0.0) >= MATCH_IOU
     return objectness.object_features(grid, labels, count, planes, denied, params), whole
 
 
 def collect(folders: list[Path], params: SegmenterParams, kind: str = "merge") -> tuple[np.ndarray, np.ndarray]:
     """Features and labels of every frame of ``folders``: of pairs (``kind`` "merge") or objects ("objectness")."""
-    per_frame, features = (frame_pairs, FEATURES) if kind == "merge" else (frame_objects, objectness.FEATURES)
-    xs, ys = [np.zeros((0, len(features)))], [np.zeros(0, bool)]
+    per_frame = frame_pairs if kind == "merge" else frame_objects
+    xs, ys = [np.zeros((0, len(_FEATURES[kind])))], [np.zeros(0, bool)]
     for folder in folders:
         for files in list_frames(folder):
             found = per_frame(files, params)
@@ -109,7 +111,7 @@ def fit_trees(
 
     if y.all() or not y.any():
         raise ValueError(f"the frames gave {kind} rows of one label only; the fit needs both labels")
-    features = FEATURES if kind == "merge" else objectness.FEATURES
+    features = _FEATURES[kind]
     clf = GradientBoostingClassifier(
         n_estimators=trees, max_depth=depth, min_samples_leaf=min_leaf, learning_rate=0.1, random_state=seed
     )

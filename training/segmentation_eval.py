@@ -213,15 +213,14 @@ def score_frame(perceiver: Perceiver, files: FrameFiles, scores: MaskFreeScores,
     scores.predicted_named += len(named)
     scores.matched_named += len(named & taken)
     known = (truth.parts > 0) & (truth.parts <= len(FULL_PARTS))
+    right = known & (part_label[segments] == truth.parts)
     scores.part_pixels += int(known.sum())
-    scores.part_pixels_right += int((part_label[segments][known] == truth.parts[known]).sum())
+    scores.part_pixels_right += int(right.sum())
     scores.part_pixels_covered += int((known & (segments > 0)).sum())
     scores.part_pixels_bound += part_accuracy(segments, np.where(known, truth.parts, 0))[0]
     measured = decode_depth(encoded.depth, max_pixels=predicted.size) > 0
     scores.part_pixels_measured += int((known & measured).sum())
-    scores.part_pixels_measured_right += int(
-        (part_label[segments][known & measured] == truth.parts[known & measured]).sum()
-    )
+    scores.part_pixels_measured_right += int((right & measured).sum())
     seen = overlap_by_id(predicted, np.where(measured, truth.instances, 0))
     seen_matches = match_objects(iou_of_overlap(seen), seen.sum(axis=0), truth.objects, min_pixels)
     scores.truth_measured += len(seen_matches)
