@@ -11,6 +11,10 @@ large part cannot outvote all the others the way a pure pixel count would let it
 - Rotation (binned): bin probabilities summed with the same weights; the winning bin's angle is the
   circular mean of the centres of it and its two neighbours, weighted by their fused probability.
 - Rotation (regression): weighted circular mean of the parts' angles.
+- Part labels (:func:`answered_parts`): each part is answered the most likely full part of its object's answered
+  class (and the most likely reduced part among that class's): the part and the object say one thing. The parts
+  of an object answered ``unknown`` keep their own most likely part. The full-part head's own ranking stays in
+  each part's ``top_k``.
 """
 
 from __future__ import annotations
@@ -50,6 +54,39 @@ def vote_object_class(
     scores = weights @ per_class
     total = scores.sum()
     return scores / total if total > 0 else np.full(n_classes, 1 / n_classes)
+
+
+def answered_parts(
+    full_probs: np.ndarray, part_classes: Sequence[int], object_class: int, unknown_class: int | None = None
+) -> np.ndarray:
+    """(P,) index of the full part each part is answered: the most likely (``full_probs`` (P, F)) of the full
+    parts whose class (``part_classes`` (F,), as :func:`vote_object_class`) is ``object_class``. The parts of an
+    object answered ``unknown_class`` (the open taxonomy's ``unknown``) keep their own most likely part: the
+    parts of something unknown may still be parts the model knows (a stool's seat)."""
+    if object_class == unknown_class:
+        return np.argmax(full_probs, axis=1)
+    of_class = np.flatnonzero(np.asarray(part_classes) == object_class)
+    if of_class.size == 0:
+        raise ValueError(f"no full part of class {object_class}")
+    return of_class[np.argmax(full_probs[:, of_class], axis=1)]
+
+
+def answered_reduced(
+    reduced_probs: np.ndarray,
+    part_classes: Sequence[int],
+    part_reduced: Sequence[int],
+    object_class: int,
+    unknown_class: int | None = None,
+) -> np.ndarray:
+    """(P,) index of the reduced part each part is answered: the most likely (``reduced_probs`` (P, R)) of the
+    reduced parts of ``object_class``'s full parts (``part_reduced`` (F,): each full part's reduced part,
+    ``service.labels.part_reduced``); of an object answered ``unknown_class``, its own most likely."""
+    if object_class == unknown_class:
+        return np.argmax(reduced_probs, axis=1)
+    of_class = np.unique(np.asarray(part_reduced)[np.asarray(part_classes) == object_class])
+    if of_class.size == 0:
+        raise ValueError(f"no reduced part of class {object_class}")
+    return of_class[np.argmax(reduced_probs[:, of_class], axis=1)]
 
 
 def circular_mean_degrees(angles: np.ndarray, weights: np.ndarray) -> float:

@@ -27,9 +27,9 @@ import numpy as np
 from service.camera import DEFAULT_DEPTH_SCALE, Intrinsics, depth_to_metres
 from service.crops import CROP_SIZE, crop_object, normalise, part_inputs, square_box
 from service.errors import FieldError
-from service.fusion import fuse_rotation, part_weights, vote_object_class
+from service.fusion import answered_parts, answered_reduced, fuse_rotation, part_weights, vote_object_class
 from service.imaging import MAX_PIXELS, NPY_SIGNATURE, decode_depth, decode_intensity, decode_segments
-from service.labels import UNKNOWN, part_classes
+from service.labels import UNKNOWN, part_classes, part_reduced
 from service.model import ModelError, PartModel
 from service.options import PerceiveOptions
 from service.results import (
@@ -272,6 +272,10 @@ class Perceiver:
             max_parts_per_object=min(params.max_parts_per_object, limits.max_segments_per_object),
         )
         self.part_classes = part_classes(self.meta.classes, self.meta.full_parts)  # the vote's class of each part
+        self.unknown_class = self.meta.classes.index(UNKNOWN) if self.meta.knows_unknown else None
+        self.part_reduced = None  # each full part's reduced part, for the answered reduced parts
+        if "reduced_part" in self.meta.heads:
+            self.part_reduced = part_reduced(self.meta.reduced_parts, self.meta.full_parts)
         self.needs_depth = bool(_DEPTH_CHANNELS & set(self.meta.channels))
         self.needs_normals = any(c.startswith("normal_") for c in self.meta.channels)
 
@@ -621,17 +625,18 @@ class Perceiver:
         )
 
     def _object_result(self, obj: _Object, outputs: Outputs, top_k: int, unknown_below: float = 0.0) -> ObjectResult:
+        """The object's answer: its class voted by its parts, their fused rotation, and each part answered the most
+        likely part of that class (``service.fusion.answered_parts``: of an object answered ``unknown``, its own most
+        likely part; the full-part head's ranking in ``top_k``)."""
         full = outputs["full_part"]
         rows = np.array(obj.rows, dtype=np.int64)
         pix = np.array([p.pixels for p in obj.parts if p.row is not None])
-        weights = part_weights(pix, full[rows]) if rows.size else np.zeros(0)
-        weight_of_row = dict(zip(rows.tolist(), weights.tolist(), strict=True))
-        parts = [
-            self._part_result(p, outputs, top_k, weight_of_row[p.row]) if p.row is not None else _unclassified(p)
-            for p in obj.parts
-        ]
         object_class = rotation = None
+        answered: dict[int, tuple[int, int | None]] = {}  # row -> (full part, reduced part) answered
+        weight_of_row: dict[int, float] = {}
         if rows.size:
+            weights = part_weights(pix, full[rows])
+            weight_of_row = dict(zip(rows.tolist(), weights.tolist(), strict=True))
             votes = vote_object_class(full[rows], weights, self.part_classes)
             best = int(np.argmax(votes))
             if votes[best] < unknown_below and self.meta.knows_unknown:
@@ -641,8 +646,22 @@ class Perceiver:
                 probability=float(votes[best]),
                 votes={c: float(v) for c, v in zip(self.meta.classes, votes, strict=True)},
             )
+            full_answer = answered_parts(full[rows], self.part_classes, best, self.unknown_class).tolist()
+            reduced_answer: list[int | None] = [None] * rows.size
+            if self.part_reduced is not None:
+                reduced = outputs["reduced_part"][rows]
+                reduced_answer = answered_reduced(
+                    reduced, self.part_classes, self.part_reduced, best, self.unknown_class
+                ).tolist()
+            answered = dict(zip(rows.tolist(), zip(full_answer, reduced_answer, strict=True), strict=True))
             if "rotation" in outputs:
                 rotation = self._rotation(outputs["rotation"][rows], weights)
+        parts = [
+            self._part_result(p, outputs, top_k, weight_of_row[p.row], *answered[p.row])
+            if p.row is not None
+            else _unclassified(p)
+            for p in obj.parts
+        ]
         return ObjectResult(
             segment_ids=obj.segment_ids,
             bbox=obj.bbox,
@@ -652,21 +671,24 @@ class Perceiver:
             parts=parts,
         )
 
-    def _part_result(self, part: _Part, outputs: Outputs, top_k: int, weight: float) -> PartResult:
+    def _part_result(
+        self, part: _Part, outputs: Outputs, top_k: int, weight: float, full_part: int, reduced_part: int | None
+    ) -> PartResult:
+        """One classified part answered ``full_part`` and ``reduced_part`` (indices into the model's lists), with
+        the heads' probabilities of them and the full-part head's ``top_k`` most likely parts."""
         meta = self.meta
         probs = outputs["full_part"][part.row]
         order = np.argsort(-probs)[:top_k]
         reduced_label = reduced_probability = None
-        if "reduced_part" in outputs:
-            reduced = outputs["reduced_part"][part.row]
-            r = int(np.argmax(reduced))
-            reduced_label, reduced_probability = meta.reduced_parts[r], float(reduced[r])
+        if reduced_part is not None:
+            reduced_label = meta.reduced_parts[reduced_part]
+            reduced_probability = float(outputs["reduced_part"][part.row][reduced_part])
         return PartResult(
             segment_id=part.segment_id,
             pixels=part.pixels,
             status="classified",
-            label=meta.full_parts[order[0]],
-            probability=float(probs[order[0]]),
+            label=meta.full_parts[full_part],
+            probability=float(probs[full_part]),
             reduced_label=reduced_label,
             reduced_probability=reduced_probability,
             top_k=[LabelProbability(label=meta.full_parts[i], probability=float(probs[i])) for i in order],

@@ -25,11 +25,22 @@ class PartResult(BaseModel):
     pixels: int = Field(description="Segment size in image pixels.", examples=[1840])
     status: PartStatus = Field(examples=["classified"])
     reason: str | None = Field(default=None, examples=[None])
-    label: str | None = Field(description="Full part, `<class>.<part>`.", examples=["chair.leg"])
-    probability: float | None = Field(ge=0, le=1, examples=[0.91])
-    reduced_label: str | None = Field(description="Reduced part (same-named parts merged).", examples=["leg"])
+    label: str | None = Field(
+        description="Full part, `<class>.<part>`: the most likely part of the object's answered class (of an "
+        "object answered `unknown`, the part's own most likely, `unknown` or a part of any class).",
+        examples=["chair.leg"],
+    )
+    probability: float | None = Field(ge=0, le=1, description="The full-part head's probability of `label`.")
+    reduced_label: str | None = Field(
+        description="Reduced part (same-named parts merged): the most likely of the answered class's (of an "
+        "object answered `unknown`, its own most likely).",
+        examples=["leg"],
+    )
     reduced_probability: float | None = Field(ge=0, le=1, examples=[0.95])
-    top_k: list[LabelProbability] = Field(description="Most likely full parts, best first.")
+    top_k: list[LabelProbability] = Field(
+        description="The full-part head's most likely parts of any class, best first (its own ranking: the first "
+        "may be of another class than the object's answer)."
+    )
     weight: float = Field(ge=0, description="This part's weight in the object's vote and rotation.", examples=[38.2])
 
 

@@ -112,6 +112,26 @@ def test_part_vote_follows_the_parts(synthetic_data):
     assert all(cm[i, (i + 1) % 8] == cm[i].sum() for i in range(8))
 
 
+def test_parts_are_also_scored_as_answered_within_the_voted_class(synthetic_data):
+    ds = PartsDataset.from_dir(synthetic_data, "test", ("mask",))
+    truth = ds.targets["full_part"]
+    classes = np.asarray(FULL_TO_CLASS)
+    # Each part's head ranks a part of the next class first (0.35), its own part second (0.3); its class's other
+    # parts share 0.25 and the rest 0.1: the class's share (0.55) wins the vote, and within it the own part.
+    full = np.zeros((len(ds), 28))
+    for row, part in enumerate(truth):
+        own = np.flatnonzero(classes == classes[part])
+        rest = np.flatnonzero(classes != classes[part])
+        full[row, rest] = 0.1 / len(rest)
+        full[row, own] = 0.25 / (len(own) - 1)
+        full[row, part] = 0.3
+        full[row, FULL_TO_CLASS.index((classes[part] + 1) % len(CLASSES))] += 0.35
+    r = split_metrics({"full_part": full}, ds, BINNED)
+    assert r["full_part"]["accuracy"] == 0.0
+    assert r["object_class_vote"]["accuracy"] == 1.0
+    assert r["full_part_answered"]["accuracy"] == 1.0
+
+
 def test_evaluate_an_exported_model(synthetic_data, tmp_path):
     train(TrainConfig(data=str(synthetic_data), out=str(tmp_path / "run"), epochs=1, **TINY))
     model = tmp_path / "model.onnx"

@@ -2,13 +2,15 @@ import numpy as np
 
 from service.fusion import (
     angular_error,
+    answered_parts,
+    answered_reduced,
     circular_mean_degrees,
     fuse_rotation,
     fuse_rotation_bins,
     part_weights,
     vote_object_class,
 )
-from service.labels import CLASS_INDEX, FULL_PART_INDEX
+from service.labels import CLASS_INDEX, CLOSED, FULL_PART_INDEX, FULL_PARTS, OPEN, REDUCED_PARTS
 
 
 def _one_hot(full: str, p: float = 1.0) -> np.ndarray:
@@ -78,3 +80,32 @@ def test_fuse_rotation_decodes_both_modes():
     assert best is None and prob is None
     assert np.isclose(degrees, circular_mean_degrees(np.array([350.0, 20.0]), np.array([1.0, 2.0])))
     assert 0 < degrees < 20
+
+
+def test_parts_are_answered_within_the_objects_class():
+    # A chair whose seat the head ranks as a four-legged body first: within the chair its best is the seat.
+    seat = _one_hot("chair.seat", 0.3)
+    seat[FULL_PART_INDEX["four_legged.body"]] = 0.4
+    probs = np.stack([_one_hot("chair.leg", 0.9), seat, _one_hot("chair.back", 0.8)])
+    chair = CLASS_INDEX["chair"]
+    assert np.argmax(vote_object_class(probs, part_weights(np.array([900, 900, 900]), probs))) == chair
+    answered = answered_parts(probs, CLOSED.full_to_class, chair)
+    assert [FULL_PARTS[i] for i in answered] == ["chair.leg", "chair.seat", "chair.back"]
+    reduced = np.full((3, 16), 0.01)
+    reduced[0, REDUCED_PARTS.index("leg")] = 0.5
+    reduced[1, REDUCED_PARTS.index("body")] = 0.6  # not a chair's
+    reduced[1, REDUCED_PARTS.index("seat")] = 0.3
+    reduced[2, REDUCED_PARTS.index("back")] = 0.7
+    got = answered_reduced(reduced, CLOSED.full_to_class, CLOSED.full_to_reduced, chair)
+    assert [REDUCED_PARTS[i] for i in got] == ["leg", "seat", "back"]
+
+
+def test_the_parts_of_an_object_answered_unknown_keep_their_own_best_part():
+    probs = np.zeros((2, len(OPEN.full_parts)))
+    probs[:, FULL_PART_INDEX["goblet.stand"]] = 0.6
+    probs[:, -1] = 0.4
+    unknown = OPEN.classes.index("unknown")
+    kept = answered_parts(probs, OPEN.full_to_class, unknown, unknown_class=unknown)
+    assert [OPEN.full_parts[i] for i in kept] == ["goblet.stand"] * 2
+    within = answered_parts(probs, OPEN.full_to_class, unknown)  # without the rule: the class's only part
+    assert [OPEN.full_parts[i] for i in within] == ["unknown"] * 2

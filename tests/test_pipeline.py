@@ -32,6 +32,7 @@ def test_sample_frames_get_an_answer_for_every_segment(perceiver, name):
     assert 0 <= obj.rotation.degrees < 360 and obj.rotation.bin_width_degrees == 10
     for part in obj.parts:
         assert part.status == "classified" and part.label in perceiver.meta.full_parts
+        assert part.label.split(".")[0] == obj.object_class.label  # answered within the object's class
         assert part.reduced_label == part.label.split(".")[1] or part.reduced_label in perceiver.meta.reduced_parts
         assert [t.probability for t in part.top_k] == sorted((t.probability for t in part.top_k), reverse=True)
         assert part.pixels == int((frame.segments == part.segment_id).sum())
@@ -142,6 +143,29 @@ def test_one_batched_call_gives_same_answers_as_single_parts(perceiver):
     together = perceiver.model.predict(inputs)["full_part"]
     alone = np.concatenate([perceiver.model.predict(inputs[i : i + 1])["full_part"] for i in range(len(inputs))])
     assert np.allclose(together, alone, atol=1e-5)
+
+
+def test_parts_are_answered_within_their_objects_class(perceiver):
+    frame, _ = load_sample_frame(SAMPLE_NAMES[0])
+    prepared = perceiver.preprocess(frame)
+    meta = perceiver.meta
+    outputs = perceiver.model.predict(perceiver.inputs(prepared))
+    full = np.full_like(outputs["full_part"], 0.001)
+    full[:, meta.full_parts.index("chair.leg")] = 0.9  # every part a chair leg ...
+    full[0] = 0.001  # ... but the first, which its head ranks a lamp's stand first
+    full[0, meta.full_parts.index("lamp.stand")] = 0.95
+    full[0, meta.full_parts.index("chair.seat")] = 0.3
+    reduced = np.full_like(outputs["reduced_part"], 0.001)
+    reduced[:, meta.reduced_parts.index("leg")] = 0.5
+    reduced[0, meta.reduced_parts.index("stand")] = 0.8
+    result = perceiver.postprocess(prepared, outputs | {"full_part": full, "reduced_part": reduced})
+    (obj,) = result.objects
+    assert obj.object_class.label == "chair"
+    first = next(p for p in obj.parts if p.status == "classified")
+    assert first.top_k[0].label == "lamp.stand"  # the head's own ranking stays
+    assert (first.label, first.reduced_label) == ("chair.seat", "leg")
+    assert np.isclose(first.probability, 0.3, atol=1e-6) and np.isclose(first.reduced_probability, 0.5, atol=1e-6)
+    assert all(p.label.startswith("chair.") for p in obj.parts if p.status == "classified")
 
 
 def test_objects_grouping_and_unassigned(perceiver):

@@ -196,6 +196,8 @@ def test_room_evaluation_scores_unknown(datasets, open_model, closed_model, tmp_
         == (results["objects"])
     )
     assert results["rotation"]["parts"]["count"] == room_figures["parts_known"]
+    assert 0 <= room_figures["full_part_known_answered"] <= 1
+    assert results["full_part_answered"]["count"] == results["parts"]
     # the fused rotation's AUC by visible fraction: its bins, weighted by their objects of the 8 classes, give the
     # AUC of all of them
     fused = results["rotation"]["objects"]
@@ -244,12 +246,17 @@ def test_unknown_below_answers_unknown_for_a_weak_vote_and_keeps_the_votes(close
 
     def answer(threshold: float):
         frame = encoded_frame(dataclasses.replace(request, options={**request.options, "unknown_below": threshold}))
-        return perceiver.perceive(frame).objects[0].object_class
+        return perceiver.perceive(frame).objects[0]
 
-    kept = answer(plain.probability - 1e-6)
+    kept = answer(plain.probability - 1e-6).object_class
     assert (kept.label, kept.probability) == (plain.label, plain.probability)
-    weak = answer(min(plain.probability + 1e-6, 1.0))
+    weak_object = answer(min(plain.probability + 1e-6, 1.0))
+    weak = weak_object.object_class
     assert weak.label == "unknown" and weak.votes == plain.votes and weak.probability == plain.votes["unknown"]
+    # the parts of an object answered unknown keep their own best part (here the chair's)
+    classified = [p for p in weak_object.parts if p.status == "classified"]
+    assert classified and all(p.label == p.top_k[0].label for p in classified)
+    assert any(p.label.startswith("chair.") for p in classified)
     with pytest.raises(FieldError, match="unknown_below"):  # a model of the 8 classes cannot answer it
         Perceiver(PartModel(closed_model)).perceive(
             encoded_frame(dataclasses.replace(request, options={**request.options, "unknown_below": 0.5}))

@@ -359,7 +359,8 @@ def evaluate(
         r = evaluation.evaluate_split(
             model, data, split, out, threads=threads, symmetry=symmetry, mask_source=mask_source
         )
-        keys = ("full_part", "reduced_part", "full_part_served", "reduced_part_served", "object_class_vote")
+        keys = ("full_part", "reduced_part", "full_part_served", "reduced_part_served", "full_part_answered")
+        keys += ("object_class_vote",)
         line = f"{split}: " + ", ".join(f"{k} {r[k]['accuracy']:.3f}" for k in keys if k in r)
         if "rotation" in r:
             line += f", rotation AUC {r['rotation']['parts']['auc']:.3f}"
@@ -369,7 +370,7 @@ def evaluate(
             room = r["room"]
             line += ", room: " + ", ".join(
                 f"{k} {room[k]:.3f}"
-                for k in ("vote_known", "unknown_answered_unknown", "full_part_known")
+                for k in ("vote_known", "unknown_answered_unknown", "full_part_known", "full_part_known_answered")
                 if room.get(k) is not None
             )
         typer.echo(f"{line}, {r['samples_per_s']:.0f} parts/s -> {out / 'report.md'}")

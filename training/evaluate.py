@@ -7,7 +7,9 @@ Two evaluations, each written as ``results.json``, ``report.md`` and PNG figures
   accuracy, per-class precision/recall/F1, confusion matrix (the paper's figures 6-8); rotation: errors
   ``e = min(|a - b|, 360 - |a - b|)`` degrees, AUC accuracy ``1 - mean(e) / 180``, shares under 10 and 25
   degrees and the fraction-under-error curve (figure 5), overall and per class; the object class voted
-  by each object's parts (``service.fusion.vote_object_class``, figure 8) and the object's fused rotation.
+  by each object's parts (``service.fusion.vote_object_class``, figure 8) and the object's fused rotation;
+  the parts as the service answers them (``service.fusion.answered_parts``: the most likely part of the voted
+  class) beside the heads' own argmax.
   Part accuracy is also given over the segments the service classifies (at least
   ``service.pipeline.MIN_PIXELS`` pixels; smaller ones it answers ``too_small``), and rotation also
   symmetry-aware (``training.symmetry``: the error to the nearest symmetric copy of the truth,
@@ -34,8 +36,15 @@ from matplotlib.figure import Figure
 
 from service.accuracy import ROTATION_THRESHOLDS, ConfusionMatrix, accuracy_report, rotation_summary
 from service.frame_folders import encoded_frame, list_frames, load_request, load_truth
-from service.fusion import angular_error, fuse_rotation, part_weights, vote_object_class
-from service.labels import CLASSES, Taxonomy, part_classes, taxonomy
+from service.fusion import (
+    angular_error,
+    answered_parts,
+    answered_reduced,
+    fuse_rotation,
+    part_weights,
+    vote_object_class,
+)
+from service.labels import CLASSES, UNKNOWN, Taxonomy, part_classes, part_reduced, taxonomy
 from service.model import PartModel
 from service.pipeline import MIN_PIXELS, Perceiver
 from training.data_engine import load_split
@@ -54,6 +63,8 @@ _TITLES = {
     "full_part_as_class": "Object class of each part (from the full-part head)",
     "full_part_served": f"Full parts, segments of >= {MIN_PIXELS} px (classified by the service)",
     "reduced_part_served": f"Reduced parts, segments of >= {MIN_PIXELS} px (classified by the service)",
+    "full_part_answered": "Full parts as answered (the most likely part of the voted class)",
+    "reduced_part_answered": "Reduced parts as answered (the most likely of the voted class's)",
 }
 
 
@@ -125,6 +136,10 @@ def split_metrics(
     results: dict[str, Any] = {"parts": len(ds)} | _part_metrics(outputs, ds, known)
     objects = _objects(outputs, ds, rotation["mode"], taxonomy(knows_unknown))
     results["objects"] = len(objects["first"])
+    labels = {"full_part": known.full_parts, "reduced_part": known.reduced_parts}
+    for head, names in labels.items():
+        if f"answered_{head}" in objects:
+            results[f"{head}_answered"] = _classification(ds.targets[head], objects[f"answered_{head}"], names)
     if "voted" in objects:
         truth = ds.targets["object_class"][objects["first"]]
         results["object_class_vote"] = _classification(truth, objects["voted"], known.classes)
@@ -161,7 +176,8 @@ def _part_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, known: Taxon
 
 def room_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, objects: dict[str, np.ndarray]) -> dict:
     """The room-scene figures: objects of the 8 classes voted right, unknown objects voted ``unknown``, full
-    part on the 8 classes' parts, and the vote's accuracy by visible fraction (:data:`VISIBLE_BINS`) and cut."""
+    part on the 8 classes' parts (the head's argmax and as answered), and the vote's accuracy by visible fraction
+    (:data:`VISIBLE_BINS`) and cut."""
     first = objects["first"]
     truth = ds.targets["object_class"][first]
     results: dict[str, Any] = {"objects_known": int((truth != UNKNOWN_CLASS).sum())}
@@ -186,6 +202,8 @@ def room_metrics(outputs: dict[str, np.ndarray], ds: PartsDataset, objects: dict
         parts_known = ds.targets["object_class"] != UNKNOWN_CLASS
         predicted = outputs["full_part"].argmax(1)[parts_known]
         results["full_part_known"] = _share(predicted == ds.targets["full_part"][parts_known])
+        answered = objects["answered_full_part"][parts_known]
+        results["full_part_known_answered"] = _share(answered == ds.targets["full_part"][parts_known])
         results["parts_known"] = int(parts_known.sum())
     return results
 
@@ -212,22 +230,41 @@ def _vote_shares(right: np.ndarray, selected: np.ndarray, known: np.ndarray, err
 
 def _objects(outputs: dict[str, np.ndarray], ds: PartsDataset, mode: str, known: Taxonomy) -> dict[str, np.ndarray]:
     """Per object (scene): ``first`` (index of its first part), ``voted`` (the part vote for the class, figure 8;
-    with a full-part head) and ``fused`` (its fused rotation in degrees; with a rotation head)."""
+    with a full-part head) and ``fused`` (its fused rotation in degrees; with a rotation head); per part
+    ``answered_full_part`` and ``answered_reduced_part`` (as the service answers them, within the voted class)."""
     scenes, first = np.unique(ds.scene, return_index=True)
     order = np.argsort(ds.scene, kind="stable")
     groups = np.split(order, np.searchsorted(ds.scene[order], scenes)[1:])
     has_full, has_rotation = "full_part" in outputs, "rotation" in outputs
+    has_reduced = has_full and "reduced_part" in outputs
     part_classes_of_model = part_classes(known.classes, known.full_parts)
+    reduced_of_model = part_reduced(known.reduced_parts, known.full_parts)
+    unknown = known.classes.index(UNKNOWN) if known.knows_unknown else None
     voted, fused = np.empty(len(scenes), np.int64), np.empty(len(scenes))
+    answered = {head: np.empty(len(ds), np.int64) for head in ("full_part", "reduced_part")}
     for k, rows in enumerate(groups):
         if has_full:
-            weights = part_weights(ds.pixels[rows], outputs["full_part"][rows])
-            voted[k] = int(np.argmax(vote_object_class(outputs["full_part"][rows], weights, part_classes_of_model)))
+            full = outputs["full_part"][rows]
+            weights = part_weights(ds.pixels[rows], full)
+            voted[k] = int(np.argmax(vote_object_class(full, weights, part_classes_of_model)))
+            answered["full_part"][rows] = answered_parts(full, part_classes_of_model, voted[k], unknown)
+            if has_reduced:
+                reduced = outputs["reduced_part"][rows]
+                answered["reduced_part"][rows] = answered_reduced(
+                    reduced, part_classes_of_model, reduced_of_model, voted[k], unknown
+                )
         else:  # without part probabilities, rotation is fused by evidence alone
             weights = np.sqrt(ds.pixels[rows].astype(np.float64))
         if has_rotation:
             fused[k] = fuse_rotation(outputs["rotation"][rows], weights, mode)[0]
-    return {"first": first} | ({"voted": voted} if has_full else {}) | ({"fused": fused} if has_rotation else {})
+    result = {"first": first}
+    if has_full:
+        result |= {"voted": voted, "answered_full_part": answered["full_part"]}
+    if has_reduced:
+        result["answered_reduced_part"] = answered["reduced_part"]
+    if has_rotation:
+        result["fused"] = fused
+    return result
 
 
 def _rotation_metrics(
@@ -450,6 +487,7 @@ def _room_lines(room: dict) -> list[str]:
         f"| voted class, objects of the 8 classes | {_pct(room.get('vote_known'))} |",
         f"| unknown objects answered `unknown` | {_pct(room.get('unknown_answered_unknown'))} |",
         f"| full part, parts of the 8 classes ({room.get('parts_known', 0)}) | {_pct(room.get('full_part_known'))} |",
+        f"| ... as answered (the most likely part of the voted class) | {_pct(room.get('full_part_known_answered'))} |",
     ]
     if "vote_by_visible_fraction" in room:
         lines += [
@@ -514,7 +552,7 @@ def write_split_report(results: dict, out: Path) -> None:
                 *_rotation_table(sym),
             ]
         plot_rotation_curves(rot, out / "rotation_curve.png")
-    for key in (k for k in keys if not k.endswith("_served")):
+    for key in (k for k in keys if not k.endswith(("_served", "_answered"))):
         png = f"confusion_{key}.png"
         plot_confusion(results[key]["confusion"], _TITLES[key], out / png)
         lines += ["", f"## {_TITLES[key]}", "", f"![{key}]({png})", "", *_per_class_table(results[key])]
