@@ -1,4 +1,4 @@
-"""Training augmentation: crop jitter moves and scales samples as stated; soft rotation targets."""
+"""Training augmentation: crop jitter moves and scales samples as stated; mirror images; soft rotation targets."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from tests.test_train import write_synthetic_shards
-from training.augment import jitter_crops, jitter_indices, soft_rotation_targets
+from training.augment import jitter_crops, jitter_indices, mirror_crops, mirror_rotation, soft_rotation_targets
 from training.data_engine import load_split
 from training.net import NetConfig
 from training.part_dataset import PartsDataset
@@ -51,6 +51,42 @@ def test_jitter_draws_each_sample_its_own_shift_within_the_bound():
     where = np.array([np.argwhere(o[0])[0] for o in out])  # the dot stays inside: 4 px from 40, 50
     assert np.abs(where - [40, 50]).max() <= 4
     assert len({tuple(w) for w in where}) > 10
+
+
+def test_an_aspect_jitter_stretches_rows_against_columns():
+    raw = np.zeros((1, 1, 96, 96), np.float32)
+    raw[0, 0, 28:68, 28:68] = 1.0  # a 40 x 40 square about the centre
+    out = jitter_crops(np.repeat(raw, 32, axis=0), np.random.default_rng(0), 0.0, 0.0, 0.3)
+    heights = (out[:, 0].sum(axis=1) > 0).sum(axis=1)  # rows the square covers
+    widths = (out[:, 0].sum(axis=2) > 0).sum(axis=1)
+    ratio = heights / widths
+    assert ratio.min() < 0.9 and ratio.max() > 1.1 and (ratio <= 1.3 * 1.05).all() and (ratio >= 1 / 1.3 / 1.05).all()
+    assert np.array_equal(jitter_crops(raw, np.random.default_rng(0), 0.0, 0.0, 0.0), raw)
+
+
+def test_a_mirror_image_reverses_columns_and_the_camera_x_of_normals():
+    raw = np.random.default_rng(0).random((3, 3, 96, 96)).astype(np.float32)  # channels: mask, normal_x, normal_y
+    out = mirror_crops(raw.copy(), np.array([True, False, True]), normal_x=1)
+    assert np.array_equal(out[1], raw[1])
+    assert np.array_equal(out[0, 0], raw[0, 0, :, ::-1]) and np.array_equal(out[2, 2], raw[2, 2, :, ::-1])
+    assert np.array_equal(out[0, 1], -raw[0, 1, :, ::-1])
+    assert mirror_rotation(np.array([0.0, 90.0, 180.0, 350.0])).tolist() == [180.0, 90.0, 0.0, 190.0]
+
+
+def test_the_dataset_mirrors_half_a_batch_with_its_rotation_targets(tmp_path):
+    arrays = load_split(write_synthetic_shards(tmp_path, {"train": 8}), "train")
+    plain = PartsDataset(arrays, ("mask", "intensity"))
+    mirrored = PartsDataset(arrays, ("mask", "intensity"), mirror=True, seed=3)
+    idx = list(range(len(plain)))
+    flags = mirrored.mirrored(idx)
+    assert 0 < flags.sum() < len(idx) and np.array_equal(flags, mirrored.mirrored(idx))
+    x, targets = mirrored[idx]
+    x0, targets0 = plain[idx]
+    assert torch.equal(x[~flags], x0[~flags]) and torch.equal(x[flags], x0[flags].flip(-1))
+    expected = np.where(flags, (180.0 - targets0["rotation"].numpy()) % 360.0, targets0["rotation"].numpy())
+    assert np.allclose(targets["rotation"].numpy(), expected)
+    assert np.array_equal(targets["rotation_bin"].numpy(), np.floor(expected / 10).astype(np.int64) % 36)
+    assert torch.equal(targets["full_part"], targets0["full_part"])
 
 
 def test_the_dataset_jitters_reproducibly_per_epoch(tmp_path):

@@ -146,6 +146,8 @@ def test_augmented_training_is_reproducible_and_changes_the_run(synthetic_data, 
     plain = train(TrainConfig(out=str(tmp_path / "c"), **base))
     assert runs[0]["weights_sha256"] == runs[1]["weights_sha256"] != plain["weights_sha256"]
     assert read_checkpoint(tmp_path / "a" / "ckpt.pt")["config"]["jitter_shift"] == 3.0
+    mirrored = train(TrainConfig(out=str(tmp_path / "d"), **(base | augment | {"mirror": True, "jitter_aspect": 0.15})))
+    assert mirrored["weights_sha256"] not in (runs[0]["weights_sha256"], plain["weights_sha256"])
 
 
 def test_time_limit_stops_gracefully(synthetic_data, tmp_path):

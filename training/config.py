@@ -122,6 +122,8 @@ class TrainConfig:
     max_val_parts: int | None = _setting(None, "Validate on a random subset of this many parts.")
     jitter_shift: float = _setting(0.0, "Crop jitter: most shift, crop pixels.")
     jitter_zoom: float = _setting(0.0, "Crop jitter: most zoom (0.1 = +-10%).")
+    jitter_aspect: float = _setting(0.0, "Crop jitter: most stretch of one axis against the other (0.15 = +-15%).")
+    mirror: bool = _setting(False, "Mirror half the training crops (their rotation targets mirrored too).")
     rotation_sigma: float = _setting(0.0, "Soft binned-rotation targets: Gaussian sigma, degrees (0 = one-hot).")
     conv_channels: tuple[int, int] = _setting((16, 32), "Channels of the two conv modules.")
     hidden: int = _setting(256, "Width of the shared fully connected layer.")
@@ -135,8 +137,8 @@ class TrainConfig:
             raise ValueError(f"optimizer must be 'adam' or 'sgd', got {self.optimizer!r}")
         if self.lr <= 0 or self.batch_size < 1 or self.epochs < 1 or self.patience < 1:
             raise ValueError("lr, batch_size, epochs and patience must be positive")
-        if self.jitter_shift < 0 or self.jitter_zoom < 0 or self.rotation_sigma < 0:
-            raise ValueError("jitter_shift, jitter_zoom and rotation_sigma must be >= 0")
+        if min(self.jitter_shift, self.jitter_zoom, self.jitter_aspect, self.rotation_sigma) < 0:
+            raise ValueError("jitter_shift, jitter_zoom, jitter_aspect and rotation_sigma must be >= 0")
         self.room_data = tuple(self.room_data)
         if self.taxonomy not in TAXONOMY_CHOICES:
             raise ValueError(f"taxonomy must be one of {list(TAXONOMY_CHOICES)}, got {self.taxonomy!r}")

@@ -22,7 +22,7 @@ from torch.utils.data import Dataset
 
 from service.crops import CROP_SIZE, ObjectCrop, channel_statistics, part_inputs
 from service.labels import CLASSES, FULL_TO_REDUCED_OPEN
-from training.augment import jitter_crops
+from training.augment import jitter_crops, mirror_crops, mirror_rotation
 from training.data_engine import load_split
 
 _FULL_TO_REDUCED = np.asarray(FULL_TO_REDUCED_OPEN, dtype=np.int64)
@@ -108,9 +108,11 @@ class PartsDataset(Dataset):
     ``arrays``: the dict :func:`training.data_engine.load_split` returns. ``channels``: input channel names.
     ``mean``/``scale``: normalisation statistics (None = return raw inputs).
     ``rotation_bins``: bins of the ``rotation_bin`` target (bin ``k`` covers ``[k w, (k + 1) w)`` degrees).
-    ``jitter``: (most shift in crop pixels, most zoom) of :func:`training.augment.jitter_crops`, applied to
-    every batch :meth:`inputs` builds; (0, 0) = none. Its random draws depend on ``seed``, the epoch
-    (:meth:`set_epoch`) and the batch's indices only, so a run is reproducible.
+    ``jitter``: (most shift in crop pixels, most zoom[, most aspect]) of :func:`training.augment.jitter_crops`,
+    applied to every batch :meth:`inputs` builds; (0, 0) = none. ``mirror``: half the samples of each batch, at
+    random, mirrored (:func:`training.augment.mirror_crops`; their rotation targets :func:`mirror_rotation`).
+    The random draws depend on ``seed``, the epoch (:meth:`set_epoch`) and the batch's indices only, so a run is
+    reproducible.
     """
 
     def __init__(
@@ -120,11 +122,14 @@ class PartsDataset(Dataset):
         mean: np.ndarray | None = None,
         scale: np.ndarray | None = None,
         rotation_bins: int = 36,
-        jitter: tuple[float, float] = (0.0, 0.0),
+        jitter: tuple[float, ...] = (0.0, 0.0),
         seed: int = 0,
+        mirror: bool = False,
     ) -> None:
         self.channels = tuple(channels)
         self.jitter = tuple(jitter)
+        self.mirror = mirror
+        self.rotation_bins = rotation_bins
         self.seed, self.epoch = seed, 0
         self.dense = arrays["dense"]
         self.object_mask = arrays["object_mask"]
@@ -203,10 +208,21 @@ class PartsDataset(Dataset):
             first = int(indices[0]) if len(indices) else 0
             rng = np.random.default_rng([self.seed, self.epoch, first, len(indices)])
             raw = jitter_crops(raw, rng, *self.jitter)
+        if self.mirror:
+            normal_x = self.channels.index("normal_x") if "normal_x" in self.channels else None
+            raw = mirror_crops(raw, self.mirrored(indices), normal_x)
         if self.mean is not None:
             raw -= self.mean[None, :, None, None]
             raw /= self.scale[None, :, None, None]
         return raw
+
+    def mirrored(self, indices: Sequence[int] | np.ndarray) -> np.ndarray:
+        """(len(indices),) whether each sample of this batch is mirrored (all false without ``mirror``): its own
+        random stream, drawn like the jitter's from the seed, the epoch and the batch."""
+        if not self.mirror:
+            return np.zeros(len(indices), dtype=bool)
+        first = int(indices[0]) if len(indices) else 0
+        return np.random.default_rng([self.seed, self.epoch, first, len(indices), 1]).random(len(indices)) < 0.5
 
     def statistics(self, samples: int = 5000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
         """``channel_statistics`` (mean, scale) over up to ``samples`` random parts."""
@@ -224,4 +240,11 @@ class PartsDataset(Dataset):
             return x[0], {name: t[0] for name, t in targets.items()}
         idx = np.asarray(index, dtype=np.int64)
         x = torch.from_numpy(self.inputs(idx))
-        return x, {name: torch.from_numpy(values[idx]) for name, values in self.targets.items()}
+        targets = {name: values[idx] for name, values in self.targets.items()}
+        mirrored = self.mirrored(idx)
+        if mirrored.any():
+            rotation = np.where(mirrored, mirror_rotation(targets["rotation"]), targets["rotation"])
+            width = 360.0 / self.rotation_bins
+            targets["rotation"] = rotation.astype(np.float32)
+            targets["rotation_bin"] = (np.floor(rotation / width).astype(np.int64)) % self.rotation_bins
+        return x, {name: torch.from_numpy(values) for name, values in targets.items()}

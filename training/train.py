@@ -7,7 +7,8 @@ trains on its DistributedSampler share, gradients are averaged, and only rank 0 
 Loss = sum over the selected heads of their cross-entropies; a regression rotation head adds the mean
 symmetric angular error in units of 180 degrees (so it lies in [0, 1] like a probability loss).
 Optional augmentation (``training.augment``): crop jitter of the training inputs (``jitter_shift`` crop
-pixels, ``jitter_zoom``) and soft binned-rotation targets (``rotation_sigma`` degrees); off by default.
+pixels, ``jitter_zoom``, ``jitter_aspect``), mirror images (``mirror``) and soft binned-rotation targets
+(``rotation_sigma`` degrees); off by default.
 Every epoch ``OUT/ckpt.pt`` is rewritten with the latest state (for ``--resume``) and the weights of
 the best validation epoch (what ``part-train export`` ships).
 """
@@ -188,8 +189,9 @@ def load_data(cfg: TrainConfig, rank: int, world: int, statistics: tuple | None 
         load_parts(cfg.data_dirs, "train", cfg.min_visible_fraction),
         channels,
         rotation_bins=cfg.rotation_bins,
-        jitter=(cfg.jitter_shift, cfg.jitter_zoom),
+        jitter=(cfg.jitter_shift, cfg.jitter_zoom, cfg.jitter_aspect),
         seed=cfg.seed,
+        mirror=cfg.mirror,
     )
     if statistics is not None:
         mean, scale = (np.asarray(v, np.float32) for v in statistics)
