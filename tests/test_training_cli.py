@@ -45,6 +45,8 @@ def _other_value(name: str, kind, default):
     if typing.get_origin(kind) is tuple:
         value = _TUPLES.get(name, ("x",))
         return value, ",".join(map(str, value))
+    if kind is bool:  # a flag: given, it is the other value
+        return not default, ""
     base = typing.get_args(kind)[0] if default is None else kind
     if default is None:
         return base(3), str(base(3))
@@ -71,7 +73,7 @@ def test_every_config_field_reaches_the_config(data, captured):
         if f.name == "init_from":  # a file the command checks exists (it is read only when training)
             value = text = str(data / "manifest.json")
         assert value != f.default, f.name
-        args += ["--" + f.name.replace("_", "-"), text]
+        args += ["--" + f.name.replace("_", "-")] + ([] if kinds[f.name] is bool else [text])
         expected[f.name] = value
     result = runner.invoke(app, args)
     assert result.exit_code == 0, result.output
