@@ -639,8 +639,8 @@ class Perceiver:
             weight_of_row = dict(zip(rows.tolist(), weights.tolist(), strict=True))
             votes = vote_object_class(full[rows], weights, self.part_classes)
             best = int(np.argmax(votes))
-            if votes[best] < unknown_below and self.meta.knows_unknown:
-                best = self.meta.classes.index(UNKNOWN)
+            if votes[best] < unknown_below and self.unknown_class is not None:
+                best = self.unknown_class
             object_class = ObjectClassResult(
                 label=self.meta.classes[best],
                 probability=float(votes[best]),
