@@ -65,10 +65,7 @@ def answered_parts(
     parts of something unknown may still be parts the model knows (a stool's seat)."""
     if object_class == unknown_class:
         return np.argmax(full_probs, axis=1)
-    of_class = np.flatnonzero(np.asarray(part_classes) == object_class)
-    if of_class.size == 0:
-        raise ValueError(f"no full part of class {object_class}")
-    return of_class[np.argmax(full_probs[:, of_class], axis=1)]
+    return _most_likely_of(full_probs, np.flatnonzero(np.asarray(part_classes) == object_class), "full", object_class)
 
 
 def answered_reduced(
@@ -84,9 +81,15 @@ def answered_reduced(
     if object_class == unknown_class:
         return np.argmax(reduced_probs, axis=1)
     of_class = np.unique(np.asarray(part_reduced)[np.asarray(part_classes) == object_class])
-    if of_class.size == 0:
-        raise ValueError(f"no reduced part of class {object_class}")
-    return of_class[np.argmax(reduced_probs[:, of_class], axis=1)]
+    return _most_likely_of(reduced_probs, of_class, "reduced", object_class)
+
+
+def _most_likely_of(probs: np.ndarray, allowed: np.ndarray, kind: str, object_class: int) -> np.ndarray:
+    """(P,) the column of ``allowed`` (ascending indices into ``probs``' columns) each row of ``probs`` gives the
+    highest probability."""
+    if allowed.size == 0:
+        raise ValueError(f"no {kind} part of class {object_class}")
+    return allowed[np.argmax(probs[:, allowed], axis=1)]
 
 
 def circular_mean_degrees(angles: np.ndarray, weights: np.ndarray) -> float:

@@ -359,8 +359,14 @@ def evaluate(
         r = evaluation.evaluate_split(
             model, data, split, out, threads=threads, symmetry=symmetry, mask_source=mask_source
         )
-        keys = ("full_part", "reduced_part", "full_part_served", "reduced_part_served", "full_part_answered")
-        keys += ("object_class_vote",)
+        keys = (
+            "full_part",
+            "reduced_part",
+            "full_part_served",
+            "reduced_part_served",
+            "full_part_answered",
+            "object_class_vote",
+        )
         line = f"{split}: " + ", ".join(f"{k} {r[k]['accuracy']:.3f}" for k in keys if k in r)
         if "rotation" in r:
             line += f", rotation AUC {r['rotation']['parts']['auc']:.3f}"

@@ -102,6 +102,11 @@ def load_parts(data_dirs: Sequence[str | Path], split: str, min_visible_fraction
     return {k: v[0] if len(v) == 1 else np.concatenate(v) for k, v in joined.items()}
 
 
+def _rotation_bin(degrees: np.ndarray, bins: int) -> np.ndarray:
+    """Bin index of rotations ``degrees`` in [0, 360): bin ``k`` covers ``[k w, (k + 1) w)``, ``w = 360 / bins``."""
+    return (np.floor(degrees / (360.0 / bins)).astype(np.int64)) % bins
+
+
 class PartsDataset(Dataset):
     """Part samples of one split.
 
@@ -147,14 +152,13 @@ class PartsDataset(Dataset):
         self.scale = None if scale is None else np.asarray(scale, dtype=np.float32)
         full = arrays["part_label"].astype(np.int64)
         rotation = arrays["scene_rotation"].astype(np.float32)[self.scene] % 360.0
-        width = 360.0 / rotation_bins
         object_class = arrays["scene_class"].astype(np.int64)[self.scene]
         self.targets = {
             "full_part": full,
             "reduced_part": _FULL_TO_REDUCED[full],
             "object_class": object_class,
             "rotation": rotation,
-            "rotation_bin": (np.floor(rotation / width).astype(np.int64)) % rotation_bins,
+            "rotation_bin": _rotation_bin(rotation, rotation_bins),
             "rotation_weight": (object_class != UNKNOWN_CLASS).astype(np.float32),
         }
         #: Whether the split holds parts of unknown objects (it needs the open taxonomy's heads).
@@ -203,14 +207,18 @@ class PartsDataset(Dataset):
         Normalises in place, the same float32 ``(raw - mean) / scale`` as :func:`service.crops.normalise`
         (bit for bit, tested) without its temporaries: it was half the cost of a training batch's fetch.
         """
+        return self._inputs(indices, self.mirrored(indices))
+
+    def _inputs(self, indices: Sequence[int] | np.ndarray, mirrored: np.ndarray) -> np.ndarray:
+        """:meth:`inputs` with the samples where ``mirrored`` is true mirrored."""
         raw = self.raw(indices)
         if any(self.jitter):
             first = int(indices[0]) if len(indices) else 0
             rng = np.random.default_rng([self.seed, self.epoch, first, len(indices)])
             raw = jitter_crops(raw, rng, *self.jitter)
-        if self.mirror:
+        if mirrored.any():
             normal_x = self.channels.index("normal_x") if "normal_x" in self.channels else None
-            raw = mirror_crops(raw, self.mirrored(indices), normal_x)
+            raw = mirror_crops(raw, mirrored, normal_x)
         if self.mean is not None:
             raw -= self.mean[None, :, None, None]
             raw /= self.scale[None, :, None, None]
@@ -239,12 +247,11 @@ class PartsDataset(Dataset):
             x, targets = self[[int(index)]]
             return x[0], {name: t[0] for name, t in targets.items()}
         idx = np.asarray(index, dtype=np.int64)
-        x = torch.from_numpy(self.inputs(idx))
-        targets = {name: values[idx] for name, values in self.targets.items()}
         mirrored = self.mirrored(idx)
+        x = torch.from_numpy(self._inputs(idx, mirrored))
+        targets = {name: values[idx] for name, values in self.targets.items()}
         if mirrored.any():
             rotation = np.where(mirrored, mirror_rotation(targets["rotation"]), targets["rotation"])
-            width = 360.0 / self.rotation_bins
             targets["rotation"] = rotation.astype(np.float32)
-            targets["rotation_bin"] = (np.floor(rotation / width).astype(np.int64)) % self.rotation_bins
+            targets["rotation_bin"] = _rotation_bin(rotation, self.rotation_bins)
         return x, {name: torch.from_numpy(values) for name, values in targets.items()}
